@@ -1,0 +1,5 @@
+import sys
+
+from choreo.cli.main import main
+
+sys.exit(main())

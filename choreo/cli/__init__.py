@@ -1,0 +1,1 @@
+"""The ``choreo`` command line: thin commands over the library."""

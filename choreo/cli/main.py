@@ -1,0 +1,51 @@
+"""Entry point: registers every command module and maps errors to exit codes."""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from choreo.cli import robots as _robots  # noqa: F401  (registers commands)
+from choreo.cli.app import app, state
+from choreo.errors import ChoreoError
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; ``ChoreoError`` becomes ``error: ...`` on stderr and its exit code."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    try:
+        app(args=args, standalone_mode=False)
+    except ChoreoError as exc:
+        if debug or state["debug"]:
+            raise
+        sys.stderr.write(f"error: {_one_line(str(exc))}\n")
+        return exc.exit_code
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.exceptions.Abort:
+        sys.stderr.write("error: interrupted\n")
+        return 130
+    except click.ClickException as exc:
+        if debug:
+            raise
+        sys.stderr.write(f"error: {_one_line(exc.format_message())}; see 'choreo --help'\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("error: interrupted\n")
+        return 130
+    except Exception as exc:  # an unexpected failure: still one line unless --debug
+        if debug:
+            raise
+        sys.stderr.write(f"error: internal error: {type(exc).__name__}: {_one_line(str(exc))}; rerun with --debug and report it\n")
+        return 1
+    return 0
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""Exceptions raised by choreo.
+
+Every error a user can cause derives from :class:`ChoreoError`. The CLI turns it into a
+one-line ``error: ...`` message and exit code 2 (3 for :class:`VerificationError`).
+"""
+
+from __future__ import annotations
+
+
+class ChoreoError(Exception):
+    """Bad input or a request choreo cannot fulfil. The message says what to do."""
+
+    exit_code = 2
+
+
+class RobotNotFoundError(ChoreoError):
+    """No robot of that name in the user or built-in robot directories."""
+
+
+class RobotConfigError(ChoreoError):
+    """A ``robot.toml`` or robot model that is missing fields or does not compile."""
+
+
+class RobotImportError(ChoreoError):
+    """A URDF/MJCF that cannot be imported as a robot."""
+
+
+class TrajectoryError(ChoreoError):
+    """A dance file that cannot be read or does not match the robot."""
+
+
+class AudioError(ChoreoError):
+    """An audio file that cannot be decoded or is unsuitable (silent, too short)."""
+
+
+class MotionError(ChoreoError):
+    """A human motion file (Tang JSON, BVH) that cannot be read."""
+
+
+class OutputExistsError(ChoreoError):
+    """The output path exists and ``--force`` was not given."""
+
+
+class CheckpointError(ChoreoError):
+    """A model checkpoint that is missing, corrupt or for another robot."""
+
+
+class RenderError(ChoreoError):
+    """Off-screen rendering is not available."""
+
+
+class VerificationError(ChoreoError):
+    """A dance that still falls in simulation after repair; nothing was exported."""
+
+    exit_code = 3
