@@ -83,7 +83,7 @@ def build_spec(config: RobotConfig) -> mujoco.MjSpec:
             objname=body.name,
             reftype=mujoco.mjtObj.mjOBJ_GEOM,
             refname=FLOOR_NAME,
-            intprm=[1, 1, 0],  # data = found, reduce = mindist
+            intprm=[1, 1, 1],  # data = found, reduce = mindist, num = 1
             dim=1,
         )
     if not any(light for light in spec.lights):
