@@ -87,7 +87,7 @@ def build_spec(config: RobotConfig) -> mujoco.MjSpec:
             dim=1,
         )
     if not any(light for light in spec.lights):
-        spec.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1], directional=True)
+        spec.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
     return spec
 
 
