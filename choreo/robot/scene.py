@@ -71,6 +71,10 @@ def build_spec(config: RobotConfig) -> mujoco.MjSpec:
     if FLOOR_NAME not in {g.name for g in spec.geoms}:
         floor = spec.worldbody.add_geom(name=FLOOR_NAME, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05])
         floor.friction = [1.0, 0.005, 0.0001]
+        # Explicit, so the robot MJCF's top-level defaults cannot switch the floor's contacts off;
+        # every bit set: the floor touches any geom that collides with anything.
+        floor.contype = floor.conaffinity = 0x7FFFFFFF
+        floor.condim = 3
         floor.rgba = [0.55, 0.58, 0.62, 1.0]
     feet = {config.left_foot, config.right_foot} | set(config.fall.ignore_contact_bodies)
     for body in spec.bodies:
