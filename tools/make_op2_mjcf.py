@@ -39,9 +39,11 @@ OUT = REPO / "robots" / "op2" / "op2.xml"
 DEG = math.pi / 180.0
 
 # --- joint dynamics (see robots/op2/README.md, "Actuation") -------------------------------------
-ARMATURE = 0.003  # kg m^2: MX-28 rotor ~0.8e-7 kg m^2 (estimate) x 193^2
-DAMPING = 0.43  # N m s/rad: (2.3 - 0.05) N m / 5.24 rad/s, the 11.1 V torque-speed line (back EMF)
-FRICTIONLOSS = 0.05  # N m: gear-train Coulomb friction (estimate, ~2 % of stall torque)
+# MX-28: no identified values are published; these are scaled from Rhoban/bam params/mx64/m1.json
+# (MX-64, 200:1: armature 0.01195 kg m^2, friction_base 0.0904 N m) by the stall-torque ratio 2.5/6.0.
+ARMATURE = 0.004  # kg m^2: 0.01195 * (2.5/6.0) * (193/200)^2 = 0.0046; rotor estimate 0.8e-7 * 193^2 = 0.003
+FRICTIONLOSS = 0.04  # N m: 0.0904 * 2.5/6.0 = 0.038, gear-train Coulomb friction
+DAMPING = 0.43  # N m s/rad: (2.3 - 0.04) N m / 5.24 rad/s: the 11.1 V datasheet torque-speed line (back EMF)
 URDF_RANGE = 2.6179939  # rad: every joint's <limit> in KIN; the tighter servo limits live in robot.toml
 
 
@@ -239,7 +241,7 @@ def build_xml() -> str:
              "  <default>",
              f'    <joint type="hinge" damping="{DAMPING}" armature="{ARMATURE}" frictionloss="{FRICTIONLOSS}"'
              f' range="{-URDF_RANGE} {URDF_RANGE}"/>',
-             '    <geom contype="1" conaffinity="1" condim="3" rgba="0.35 0.37 0.4 1"/>',
+             '    <geom contype="1" conaffinity="1" condim="3" priority="1" solref="0.008 1" friction="1 0.005 0.0001" rgba="0.35 0.37 0.4 1"/>',
              '    <site type="sphere" size="0.006" group="4" rgba="1 0.3 0.1 1"/>',
              '    <default class="collision"/>',
              '    <default class="sole"><geom rgba="0.15 0.15 0.17 1"/></default>',

@@ -8,8 +8,8 @@
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.004" integrator="implicitfast"/>
   <default>
-    <joint type="hinge" damping="0.43" armature="0.003" frictionloss="0.05" range="-2.6179939 2.6179939"/>
-    <geom contype="1" conaffinity="1" condim="3" rgba="0.35 0.37 0.4 1"/>
+    <joint type="hinge" damping="0.43" armature="0.004" frictionloss="0.04" range="-2.6179939 2.6179939"/>
+    <geom contype="1" conaffinity="1" condim="3" priority="1" solref="0.008 1" friction="1 0.005 0.0001" rgba="0.35 0.37 0.4 1"/>
     <site type="sphere" size="0.006" group="4" rgba="1 0.3 0.1 1"/>
     <default class="collision"/>
     <default class="sole"><geom rgba="0.15 0.15 0.17 1"/></default>
