@@ -47,6 +47,29 @@ DAMPING = 0.43  # N m s/rad: (2.3 - 0.04) N m / 5.24 rad/s: the 11.1 V datasheet
 URDF_RANGE = 2.6179939  # rad: every joint's <limit> in KIN; the tighter servo limits live in robot.toml
 
 
+@dataclass(frozen=True)
+class Geom:
+    """A primitive geom. ``box``/``sphere``: ``centre`` in the zero-pose world, box axes world-aligned
+    in the zero pose, ``size`` = half lengths (box) or radius (sphere). ``capsule``: ``ends`` (6,) in the
+    body frame, ``size`` = radius. ``cls``: collision, sole (collision, feet) or visual (no contacts)."""
+
+    kind: str
+    name: str
+    size: tuple[float, ...]
+    centre: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ends: tuple[float, ...] = ()
+    cls: str = "collision"
+
+
+@dataclass(frozen=True)
+class Site:
+    """A site at ``pos``: zero-pose world coordinates, or body-frame ones when ``local``."""
+
+    name: str
+    pos: tuple[float, float, float]
+    local: bool = False
+
+
 @dataclass
 class Body:
     """One link: its joint (KIN), mass (MASS), centre of mass and inertia (world, zero pose)."""
@@ -60,8 +83,12 @@ class Body:
     mass: float
     com: tuple[float, float, float]  # world, zero pose
     inertia: tuple[float, ...]  # about the COM, world axes: (xx, yy, zz[, xy, xz, yz])
-    geoms: list[str] = field(default_factory=list)  # geom specs: see _geom_xml
-    sites: list[tuple[str, tuple[float, float, float]]] = field(default_factory=list)  # world, zero pose
+    geoms: list[Geom] = field(default_factory=list)
+    sites: list[Site] = field(default_factory=list)
+
+
+def _same(v: tuple[float, ...]) -> tuple[float, ...]:
+    return v
 
 
 def _mirror(v: tuple[float, ...]) -> tuple[float, ...]:
@@ -79,71 +106,74 @@ def op2_bodies() -> list[Body]:
         # Inertia: ROP MP_BODY (cuboid of the BOX 0.102 x 0.109 x 0.106), scaled to the mass.
         Body("body_link", "world", None, (0, 0, 0), (0, 0, 0), (0, 0, 0),
              0.975, (-0.0206, 0.0, -0.0336), (1.878e-3, 1.758e-3, 1.811e-3),
-             geoms=["box torso (-0.0235 0 -0.03525) (0.051 0.0545 0.053)"],
-             sites=[("pelvis", (-0.005, 0.0, -0.1222)), ("neck", (0.0, 0.0, 0.0205)),
-                    ("imu", (-0.0235, 0.0, -0.03525))]),
+             geoms=[Geom("box", "torso", (0.051, 0.0545, 0.053), centre=(-0.0235, 0, -0.03525))],
+             sites=[Site("pelvis", (-0.005, 0.0, -0.1222)), Site("neck", (0.0, 0.0, 0.0205)),
+                    Site("imu", (-0.0235, 0.0, -0.03525))]),
         # Head. MASS head_pan_link 0.0243, head_tilt_link 0.158. COM: MESH centroids (ROP's are
         # 8-22 mm off the symmetry plane). Inertia: ROP MP_NECK, MP_HEAD (sphere r 0.044).
         Body("head_pan_link", "body_link", "head_pan", (0, 0, 0.0205), (0, 0, 0), (0, 0, 1),
              0.0243, (0.0, 0.0, 0.0302), (6.24e-6, 3.119e-6, 5.081e-6),
-             geoms=["vbox neck (0 0 0.03675) (0.011 0.0225 0.01625)"]),
+             geoms=[Geom("box", "neck", (0.011, 0.0225, 0.01625), centre=(0, 0, 0.03675), cls="visual")]),
         Body("head_tilt_link", "head_pan_link", "head_tilt", (0, 0, 0.03), (0, 33 * DEG, 0), (0, -1, 0),
              0.158, (0.0014, 0.0, 0.0742), (1.224e-4, 1.224e-4, 1.224e-4),
-             geoms=["sphere head (0.003 0 0.081) 0.044"],
-             sites=[("head_top", (0.003, 0.0, 0.1327)), ("camera", (0.0466, 0.0, 0.0613))]),
+             geoms=[Geom("sphere", "head", (0.044,), centre=(0.003, 0, 0.081))],
+             sites=[Site("head_top", (0.003, 0.0, 0.1327)), Site("camera", (0.0466, 0.0, 0.0613))]),
     ]
-    for side, s in (("l", 1.0), ("r", -1.0)):
-        m = (lambda v: v) if s > 0 else _mirror
-        sign = 1.0 if s > 0 else -1.0
+    for side in ("l", "r"):
+        m = _same if side == "l" else _mirror
+        sign = 1.0 if side == "l" else -1.0
         bodies += [
             # Arm. MASS sho_pitch 0.0259, sho_roll 0.168, el 0.0592. COM/inertia: ROP MP_SHOULDER,
             # MP_ARM_HIGH (left/right mean); the elbow: MESH (ROP's MP_ARM_LOW is the gripper
             # variant, with its COM at the joint), inertia of a 0.0592 kg uniform-density forearm MESH.
+            # Capsules and the hand site are in the (rotated) body frames, inside the MESH bboxes there.
             Body(f"{side}_sho_pitch_link", "body_link", f"{side}_sho_pitch", m((0, 0.0575, 0)), (0, 0, 0),
                  (0, sign, 0), 0.0259, m((-0.0103, 0.0617, -0.0135)), (1.564e-6, 2.903e-6, 3.362e-6),
-                 geoms=[f"box {side}_shoulder {_fmt(m((0.0, 0.07525, -0.007)))} (0.0225 0.01775 0.02)"]),
+                 geoms=[Geom("box", f"{side}_shoulder", (0.0225, 0.01775, 0.02), centre=m((0.0, 0.07525, -0.007)))]),
             Body(f"{side}_sho_roll_link", f"{side}_sho_pitch_link", f"{side}_sho_roll", m((0, 0.0245, -0.016)),
                  (sign * 45 * DEG, 0, 0), (-1, 0, 0), 0.168, m((0.0, 0.1076, -0.0416)),
                  m((6.474e-5, 4.952e-5, 4.952e-5, 0.0, 0.0, 1.803e-5)),
-                 geoms=[f"lcapsule {side}_upper_arm (0.003 0 -0.008) (0.008 0 -0.058) 0.021"]),
+                 geoms=[Geom("capsule", f"{side}_upper_arm", (0.021,), ends=(0.003, 0, -0.008, 0.008, 0, -0.058))]),
             Body(f"{side}_el_link", f"{side}_sho_roll_link", f"{side}_el", (0.016, 0, -0.06), (0, -90 * DEG, 0),
-                 (0, sign, 0), 0.0592, m((0.0794, 0.1422, -0.063)), m((1.411e-5, 5.635e-5, 5.684e-5, -1.036e-6, 1.32e-7, 2.647e-6)),
-                 geoms=[f"lcapsule {side}_forearm (-0.015 0 -0.012) (-0.015 0 -0.108) 0.02"],
-                 sites=[(f"{side}_hand", "local (-0.015 0 -0.127)")]),
+                 (0, sign, 0), 0.0592, m((0.0794, 0.1422, -0.063)),
+                 m((1.411e-5, 5.635e-5, 5.684e-5, -1.036e-6, 1.32e-7, 2.647e-6)),
+                 geoms=[Geom("capsule", f"{side}_forearm", (0.02,), ends=(-0.015, 0, -0.012, -0.015, 0, -0.108))],
+                 sites=[Site(f"{side}_hand", (-0.015, 0.0, -0.127), local=True)]),
             # Leg. MASS hip_yaw 0.167, hip_roll 0.119, hip_pitch 0.119, knee 0.0703, ank_pitch 0.167,
             # ank_roll 0.0794. COM: ROP (left/right mean; MP_ANKLE1's two sides disagree by 28 mm in y,
             # their mean sits on the ankle axis). Inertia: ROP (right side where the left has the
-            # 0.007 kg mass typo), scaled to MASS.
+            # 0.007 kg mass typo), scaled to MASS. Boxes: MESH bboxes (thigh and shin trimmed at the horns).
             Body(f"{side}_hip_yaw_link", "body_link", f"{side}_hip_yaw", m((-0.005, 0.037, -0.0907)), (0, 0, 0),
                  (0, 0, -1), 0.167, m((-0.005, 0.037, -0.1120)), (2.295e-5, 4.243e-5, 3.688e-5),
-                 geoms=[f"vbox {side}_hip_bracket {_fmt(m((-0.0023, 0.037, -0.1120)))} (0.02525 0.013 0.02125)"]),
+                 geoms=[Geom("box", f"{side}_hip_bracket", (0.02525, 0.013, 0.02125),
+                             centre=m((-0.0023, 0.037, -0.1120)), cls="visual")]),
             Body(f"{side}_hip_roll_link", f"{side}_hip_yaw_link", f"{side}_hip_roll", (0, 0, -0.0315), (0, 0, 0),
                  (-1, 0, 0), 0.119, m((-0.0189, 0.0371, -0.1404)), (2.822e-5, 8.635e-5, 7.441e-5),
-                 geoms=[f"box {side}_hip_servos {_fmt(m((-0.02245, 0.03425, -0.1357)))} (0.0433 0.0231 0.0253)"]),
+                 geoms=[Geom("box", f"{side}_hip_servos", (0.0433, 0.0231, 0.0253), centre=m((-0.02245, 0.03425, -0.1357)))]),
             Body(f"{side}_hip_pitch_link", f"{side}_hip_roll_link", f"{side}_hip_pitch", (0, 0, 0), (0, 0, 0),
                  (0, -sign, 0), 0.119, m((-0.0047, 0.0363, -0.1852)), (1.059e-4, 9.792e-5, 3.223e-5),
-                 geoms=[f"box {side}_thigh {_fmt(m((-0.0005, 0.037, -0.1775)))} (0.0225 0.0265 0.0405)"]),
+                 geoms=[Geom("box", f"{side}_thigh", (0.0225, 0.0265, 0.0405), centre=m((-0.0005, 0.037, -0.1775)))]),
             Body(f"{side}_knee_link", f"{side}_hip_pitch_link", f"{side}_knee", (0, 0, -0.093), (0, 0, 0),
                  (0, -sign, 0), 0.0703, m((-0.0115, 0.0376, -0.2692)), (6.253e-5, 5.785e-5, 1.904e-5),
-                 geoms=[f"box {side}_shin {_fmt(m((-0.0065, 0.037, -0.2617)))} (0.0335 0.028 0.0355)"]),
+                 geoms=[Geom("box", f"{side}_shin", (0.0335, 0.028, 0.0355), centre=m((-0.0065, 0.037, -0.2617)))]),
             Body(f"{side}_ank_pitch_link", f"{side}_knee_link", f"{side}_ank_pitch", (0, 0, -0.093), (0, 0, 0),
                  (0, sign, 0), 0.167, m((-0.0235, 0.037, -0.3082)), (3.784e-5, 9.244e-5, 8.869e-5),
-                 geoms=[f"box {side}_ankle_servos {_fmt(m((-0.02245, 0.03425, -0.2949)))} (0.0433 0.0231 0.0253)"]),
+                 geoms=[Geom("box", f"{side}_ankle_servos", (0.0433, 0.0231, 0.0253),
+                             centre=m((-0.02245, 0.03425, -0.2949)))]),
             # Foot: the sole is BOX MP_ANKLE2 (0.104 long, 0.066 wide, 0.008 thick); its place is MESH
             # geo_op_*_foot.stl (x -0.0571..0.0476, y 0.0145..0.0805, bottom 0.0335 below the ankle axis:
             # Kinematics.cpp ankle length 33.5 mm).
             Body(f"{side}_ank_roll_link", f"{side}_ank_pitch_link", f"{side}_ank_roll", (0, 0, 0), (0, 0, 0),
                  (1, 0, 0), 0.0794, m((-0.0055, 0.0465, -0.3342)), (2.925e-5, 7.199e-5, 1.004e-4),
-                 geoms=[f"foot {side}_sole {_fmt(m((-0.00475, 0.0475, -0.3377)))} (0.052 0.033 0.004)",
-                        f"vbox {side}_ankle_bracket {_fmt(m((-0.005, 0.0475, -0.3225)))} (0.012 0.033 0.015)"],
-                 sites=[(f"{side}_toe", m((0.0476, 0.0475, -0.3417))), (f"{side}_heel", m((-0.0571, 0.0475, -0.3417))),
-                        (f"{side}_sole", m((-0.00475, 0.0475, -0.3417)))]),
+                 geoms=[Geom("box", f"{side}_sole", (0.052, 0.033, 0.004), centre=m((-0.00475, 0.0475, -0.3377)),
+                             cls="sole"),
+                        Geom("box", f"{side}_ankle_bracket", (0.012, 0.033, 0.015), centre=m((-0.005, 0.0475, -0.3225)),
+                             cls="visual")],
+                 sites=[Site(f"{side}_toe", m((0.0476, 0.0475, -0.3417))),
+                        Site(f"{side}_heel", m((-0.0571, 0.0475, -0.3417))),
+                        Site(f"{side}_sole", m((-0.00475, 0.0475, -0.3417)))]),
         ]
     return bodies
-
-
-def _fmt(v: tuple[float, ...]) -> str:
-    return "(" + " ".join(f"{x:g}" for x in v) + ")"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -154,10 +184,6 @@ def _num(x: float) -> str:
 
 def _vec(v) -> str:
     return " ".join(_num(float(x)) for x in v)
-
-
-def _parse(text: str) -> np.ndarray:
-    return np.array([float(t) for t in text.strip("()").split()])
 
 
 class Tree:
@@ -174,38 +200,23 @@ class Tree:
     def to_local(self, body: str, world_point) -> np.ndarray:
         return self.rot[body].T @ (np.asarray(world_point, float) - self.pos[body])
 
-    def dir_to_local(self, body: str, world_dir) -> np.ndarray:
-        return self.rot[body].T @ np.asarray(world_dir, float)
-
 
 def _quat(rpy) -> str:
     x, y, z, w = Rotation.from_euler("xyz", rpy).as_quat()
     return _vec((w, x, y, z))
 
 
-def _geom_xml(tree: Tree, body: str, spec: str) -> str:
-    kind, name, *rest = spec.split(" ", 2)
-    args = rest[0]
-    if kind in ("box", "vbox", "foot"):
-        centre, half = args.split(") (")
-        local_c = tree.to_local(body, _parse(centre))
-        rot = tree.rot[body]
-        # boxes are given in world axes; keep them world-aligned in the zero pose
-        quat = Rotation.from_matrix(rot.T).as_quat()
-        x, y, z, w = quat
-        cls = {"box": "collision", "vbox": "visual", "foot": "sole"}[kind]
-        q = "" if np.allclose(rot, np.eye(3)) else f' quat="{_vec((w, x, y, z))}"'
-        return f'<geom name="{name}" class="{cls}" type="box" pos="{_vec(local_c)}"{q} size="{_vec(_parse(half))}"/>'
-    if kind == "sphere":
-        centre, radius = args.rsplit(" ", 1)
-        return (f'<geom name="{name}" class="collision" type="sphere" pos="{_vec(tree.to_local(body, _parse(centre)))}"'
-                f' size="{radius}"/>')
-    if kind == "lcapsule":  # endpoints already in the body frame
-        ends, radius = args.rsplit(" ", 1)
-        a, b = ends.split(") (")
-        return (f'<geom name="{name}" class="collision" type="capsule" fromto="{_vec(_parse(a))} {_vec(_parse(b))}"'
-                f' size="{radius}"/>')
-    raise ValueError(spec)
+def _geom_xml(tree: Tree, body: str, g: Geom) -> str:
+    head = f'<geom name="{g.name}" class="{g.cls}" type="{g.kind}"'
+    if g.kind == "capsule":
+        return f'{head} fromto="{_vec(g.ends)}" size="{_vec(g.size)}"/>'
+    pos = f' pos="{_vec(tree.to_local(body, g.centre))}"'
+    rot = tree.rot[body]
+    quat = ""
+    if g.kind == "box" and not np.allclose(rot, np.eye(3)):  # keep the box world-aligned in the zero pose
+        x, y, z, w = Rotation.from_matrix(rot.T).as_quat()
+        quat = f' quat="{_vec((w, x, y, z))}"'
+    return f'{head}{pos}{quat} size="{_vec(g.size)}"/>'
 
 
 def _inertial_xml(tree: Tree, b: Body) -> str:
@@ -241,7 +252,9 @@ def build_xml() -> str:
              "  <default>",
              f'    <joint type="hinge" damping="{DAMPING}" armature="{ARMATURE}" frictionloss="{FRICTIONLOSS}"'
              f' range="{-URDF_RANGE} {URDF_RANGE}"/>',
-             '    <geom contype="1" conaffinity="1" condim="3" priority="1" solref="0.008 1" friction="1 0.005 0.0001" rgba="0.35 0.37 0.4 1"/>',
+             # priority 1: robot-floor contacts take these values (README "Contacts")
+             '    <geom contype="1" conaffinity="1" condim="3" priority="1" solref="0.008 1"'
+             ' friction="1 0.005 0.0001" rgba="0.35 0.37 0.4 1"/>',
              '    <site type="sphere" size="0.006" group="4" rgba="1 0.3 0.1 1"/>',
              '    <default class="collision"/>',
              '    <default class="sole"><geom rgba="0.15 0.15 0.17 1"/></default>',
@@ -261,9 +274,9 @@ def build_xml() -> str:
         lines.append(f"{pad}  {_inertial_xml(tree, b)}")
         for g in b.geoms:
             lines.append(f"{pad}  {_geom_xml(tree, b.name, g)}")
-        for name, where in b.sites:
-            local = _parse(where.split(" ", 1)[1]) if isinstance(where, str) else tree.to_local(b.name, where)
-            lines.append(f'{pad}  <site name="{name}" pos="{_vec(local)}"/>')
+        for site in b.sites:
+            local = site.pos if site.local else tree.to_local(b.name, site.pos)
+            lines.append(f'{pad}  <site name="{site.name}" pos="{_vec(local)}"/>')
         for c in children.get(b.name, []):
             emit(c, depth + 1)
         lines.append(f"{pad}</body>")
