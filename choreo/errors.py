@@ -53,3 +53,15 @@ class VerificationError(ChoreoError):
     """A dance that still falls in simulation after repair; nothing was exported."""
 
     exit_code = 3
+
+
+class SafetyError(ChoreoError):
+    """A dance that breaks the robot's limits (angles, speeds, timing); nothing was written."""
+
+
+class ExportError(ChoreoError):
+    """A dance that cannot be written in the requested format (unsupported, too long, no servo IDs)."""
+
+
+class PlaybackError(ChoreoError):
+    """A robot that cannot play the dance: unreachable, missing joints, live limits tighter than a key."""

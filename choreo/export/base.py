@@ -1,0 +1,184 @@
+"""What every exporter shares: the export plan, the result, file metadata and coupled joints.
+
+An :class:`ExportPlan` is everything a writer needs, computed before any file is touched: the
+safe dense dance, the exact keys that will be written (after fitting and quantisation) and the
+motion the robot will play from them (``played``: what the simulator should verify).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import choreo
+from choreo.errors import SafetyError, TrajectoryError
+from choreo.export.keyframes import Keyframes, check_keyframes, fit_error, keyframes_to_trajectory
+from choreo.robot.model import Robot
+from choreo.safety import coupled_source, require_safe
+from choreo.trajectory import Trajectory
+
+#: Standard metadata keys written into every file (where the format has room for them).
+STANDARD_KEYS = ("completion_ratio", "verified", "repaired", "seed", "choreo_version", "robot",
+                 "song_sha256", "song_path")
+
+
+@dataclass(frozen=True)
+class ExportPlan:
+    """The keys a format will hold and what the robot plays from them.
+
+    ``dense``: the safe input dance. ``keyframes``: the exact keys written (rad, s). ``played``:
+    :func:`~choreo.export.keyframes.keyframes_to_trajectory` of them. ``fit_error_rad``: largest
+    |played - dense|. ``details``: format specifics (OP2 pages, tolerance actually used, ...).
+    """
+
+    format: str
+    robot: str
+    dense: Trajectory
+    keyframes: Keyframes
+    played: Trajectory
+    fit_error_rad: float
+    tolerance_rad: float
+    details: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def key_count(self) -> int:
+        return self.keyframes.key_count
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """A written dance file: where, in which format, and the plan it was written from."""
+
+    path: Path
+    format: str
+    plan: ExportPlan
+    extra_paths: tuple[Path, ...] = ()
+    details: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def played(self) -> Trajectory:
+        return self.plan.played
+
+    @property
+    def key_count(self) -> int:
+        return self.plan.key_count
+
+    @property
+    def fit_error_rad(self) -> float:
+        return self.plan.fit_error_rad
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"path": str(self.path), "format": self.format, "keys": self.key_count,
+                "fit_error_deg": round(float(np.degrees(self.fit_error_rad)), 4),
+                "duration_s": round(self.played.duration_s, 3),
+                "extra_paths": [str(p) for p in self.extra_paths], **self.details}
+
+
+def finish_plan(robot: Robot, fmt: str, dense: Trajectory, keys: Keyframes, tolerance_rad: float,
+                min_spacing_s: float | None, details: dict[str, Any] | None = None,
+                extra_checks: list[Keyframes] = (), move_speed_limit: np.ndarray | None = None) -> ExportPlan:
+    """Check ``keys`` (and ``extra_checks``) and wrap them in an :class:`ExportPlan`; raise if unsafe."""
+    for k in (keys, *extra_checks):
+        problems = check_keyframes(robot, k, min_spacing_s=min_spacing_s, move_speed_limit=move_speed_limit)
+        if problems:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise SafetyError(f"the {fmt} keyframes for {robot.name} would not be safe: {problems[0]}{more}; "
+                              "nothing was written")
+    played = keyframes_to_trajectory(keys, metadata={"format": fmt})
+    return ExportPlan(fmt, robot.name, dense, keys, played, fit_error(keys, dense), tolerance_rad,
+                      dict(details or {}))
+
+
+def safe_input(robot: Robot, trajectory: Trajectory) -> Trajectory:
+    """``trajectory`` in robot joint order after :func:`choreo.safety.require_safe` (raises if unsafe)."""
+    robot.check_joint_names(trajectory.joint_names)
+    require_safe(robot, trajectory)
+    return trajectory.reorder(robot.joint_names)
+
+
+# --- metadata -----------------------------------------------------------------------------------
+def file_metadata(robot: Robot, plan: ExportPlan, metadata: dict[str, Any] | None) -> dict[str, Any]:
+    """The metadata stored in the file: the dance's own, then ``metadata``, then choreo's fields."""
+    meta: dict[str, Any] = {}
+    for key, value in {**plan.dense.metadata, **(metadata or {})}.items():
+        meta[str(key)] = to_jsonable(value)
+    meta["choreo_version"] = choreo.__version__
+    meta["robot"] = robot.name
+    meta["format"] = plan.format
+    meta["tolerance_deg"] = round(float(np.degrees(plan.tolerance_rad)), 6)
+    meta["fit_error_deg"] = round(float(np.degrees(plan.fit_error_rad)), 6)
+    meta["keys"] = plan.key_count
+    song = meta.get("song_path")
+    if song and not meta.get("song_sha256") and Path(str(song)).is_file():
+        meta["song_sha256"] = sha256_file(Path(str(song)))
+    for key in STANDARD_KEYS:
+        meta.setdefault(key, None)
+    return meta
+
+
+def to_jsonable(value: Any) -> Any:
+    """``value`` with numpy scalars/arrays and paths turned into JSON types."""
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    if value is None or isinstance(value, (str, int, float, bool)):
+        return value
+    return str(value)
+
+
+def sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def metadata_json(meta: dict[str, Any]) -> str:
+    """One-line JSON of ``meta`` (never containing ``--``, so it fits in an XML comment)."""
+    return json.dumps(meta, sort_keys=True, separators=(",", ":")).replace("--", "-\\u002d")
+
+
+# --- joints -------------------------------------------------------------------------------------
+def output_joints(robot: Robot) -> list[tuple[str, str, float, float]]:
+    """Joints a robot file names, in order: ``(name, source, multiplier, offset)``.
+
+    Independent joints map to themselves; each coupled joint (NAO RHipYawPitch) follows right
+    after its source and carries ``multiplier * source + offset`` (exactly the source's keys).
+    """
+    coupled = coupled_source(robot)
+    out = []
+    for name in robot.joint_names:
+        out.append((name, name, 1.0, 0.0))
+        out.extend((c, s, m, o) for c, (s, m, o) in coupled.items() if s == name)
+    return out
+
+
+def select_joints(robot: Robot, names: list[str], what: str) -> tuple[dict[str, int], list[str], list[str]]:
+    """Map robot joints to column indices of ``names``.
+
+    Returns ``(index by robot joint, missing joints, ignored names)``; coupled joints are ignored
+    (their source wins, as on NAO). Raises :class:`TrajectoryError` if no robot joint is present.
+    """
+    coupled = set(coupled_source(robot))
+    index = {n: i for i, n in enumerate(names) if n in robot.joint_names}
+    missing = [n for n in robot.joint_names if n not in index]
+    ignored = [n for n in names if n not in index and n not in coupled]
+    if not index:
+        raise TrajectoryError(f"{what} names none of robot {robot.name}'s joints; "
+                              f"pass the robot it was made for (--robot)")
+    return index, missing, ignored

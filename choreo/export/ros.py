@@ -1,0 +1,117 @@
+"""ROS 2 ``trajectory_msgs/msg/JointTrajectory`` as YAML (robot-formats.md 4.1).
+
+The document is the message in ROS 2's YAML message layout (as ``ros2 topic pub`` and
+``rosidl_runtime_py.set_message_fields`` take it): ``header`` {stamp {sec, nanosec}, frame_id},
+``joint_names``, and ``points``, each with ``positions`` (rad), ``velocities`` (rad/s, central
+differences, 0 at both ends), empty ``accelerations`` and ``effort``, and ``time_from_start``
+{sec, nanosec}. All joints share one time grid: the robot's command period from the first one at
+or after 0.02 s. Metadata is a leading comment line ``# choreo {json}``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from choreo.errors import TrajectoryError
+from choreo.export.base import ExportPlan, ExportResult, file_metadata, metadata_json, select_joints
+from choreo.export.csvfile import DECIMALS, output_table, plan_sampled
+from choreo.fileio import check_output_path, write_text_atomic
+from choreo.robot.model import Robot
+from choreo.trajectory import Trajectory
+
+FORMAT = "ros"
+COMMENT_TAG = "# choreo "
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def plan_ros(robot: Robot, trajectory: Trajectory) -> ExportPlan:
+    return plan_sampled(robot, trajectory, FORMAT)
+
+
+def joint_trajectory(robot: Robot, plan: ExportPlan) -> dict[str, Any]:
+    """The JointTrajectory message (plain dict) of a sampled plan."""
+    names, times, angles = output_table(robot, plan)
+    velocities = np.zeros_like(angles)
+    if times.size > 2:
+        velocities[1:-1] = (angles[2:] - angles[:-2]) / (times[2:] - times[:-2])[:, None]
+    velocities = np.round(velocities, DECIMALS)
+    points = []
+    for t, q, v in zip(times, angles, velocities):
+        nanoseconds = int(round(float(t) * 1e9))
+        points.append({"positions": q.tolist(), "velocities": v.tolist(), "accelerations": [], "effort": [],
+                       "time_from_start": {"sec": nanoseconds // 1_000_000_000,
+                                           "nanosec": nanoseconds % 1_000_000_000}})
+    return {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}, "joint_names": names, "points": points}
+
+
+def message_yaml(message: dict[str, Any]) -> str:
+    """YAML text of a JointTrajectory dict: block mappings, flow lists, fixed-point numbers.
+
+    Written directly (PyYAML's dumper takes seconds for a long dance); numbers always carry a
+    decimal point, so every YAML 1.1 loader reads them as floats.
+    """
+    def floats(values: list[float]) -> str:
+        return "[" + ", ".join(f"{x:.{DECIMALS}f}" for x in values) + "]"
+
+    lines = ["header:", "  stamp: {sec: 0, nanosec: 0}", "  frame_id: ''",
+             "joint_names: [" + ", ".join(json.dumps(n) for n in message["joint_names"]) + "]", "points:"]
+    for p in message["points"]:
+        tfs = p["time_from_start"]
+        lines += [f"- positions: {floats(p['positions'])}", f"  velocities: {floats(p['velocities'])}",
+                  "  accelerations: []", "  effort: []",
+                  f"  time_from_start: {{sec: {int(tfs['sec'])}, nanosec: {int(tfs['nanosec'])}}}"]
+    return "\n".join(lines) + "\n"
+
+
+def write_ros(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan,
+              metadata: dict[str, Any] | None = None, force: bool = False) -> ExportResult:
+    """Write a JointTrajectory ``.yaml`` atomically (never over an existing file unless ``force``)."""
+    path = check_output_path(Path(path), force)
+    plan = trajectory if isinstance(trajectory, ExportPlan) else plan_ros(robot, trajectory)
+    text = COMMENT_TAG + metadata_json(file_metadata(robot, plan, metadata)) + "\n"
+    write_text_atomic(path, text + message_yaml(joint_trajectory(robot, plan)))
+    return ExportResult(path, FORMAT, plan)
+
+
+def read_ros(path: Path, robot: Robot) -> Trajectory:
+    """Positions of a JointTrajectory YAML (or a FollowJointTrajectory goal with ``trajectory:``).
+
+    Robot joints the message does not name hold the stand pose.
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+        doc = yaml.load(text, Loader=_LOADER)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise TrajectoryError(f"{path} is not a YAML file: {exc}") from None
+    meta: dict[str, Any] = {}
+    first = text.split("\n", 1)[0]
+    if first.startswith(COMMENT_TAG):
+        try:
+            meta = json.loads(first[len(COMMENT_TAG):])
+        except json.JSONDecodeError:
+            meta = {}
+    if isinstance(doc, dict) and "joint_names" not in doc and isinstance(doc.get("trajectory"), dict):
+        doc = doc["trajectory"]
+    if not isinstance(doc, dict) or "joint_names" not in doc or "points" not in doc:
+        raise TrajectoryError(f"{path} is not a JointTrajectory (needs joint_names and points)")
+    try:
+        names = [str(n) for n in doc["joint_names"]]
+        times = np.array([float(p["time_from_start"].get("sec", 0)) + 1e-9 * float(p["time_from_start"].get("nanosec", 0))
+                          for p in doc["points"]])
+        positions = np.array([[float(x) for x in p["positions"]] for p in doc["points"]], dtype=np.float64)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise TrajectoryError(f"{path}: malformed JointTrajectory points ({exc})") from None
+    if positions.ndim != 2 or positions.shape[1] != len(names):
+        raise TrajectoryError(f"{path}: every point needs one position per joint name")
+    index, missing, ignored = select_joints(robot, names, str(path))
+    angles = np.tile(robot.stand_pose, (times.size, 1))
+    for j, name in enumerate(robot.joint_names):
+        if name in index:
+            angles[:, j] = positions[:, index[name]]
+    meta.update({"format": FORMAT, "missing_joints": missing, "ignored_joints": ignored, "source_path": str(path)})
+    return Trajectory(robot.joint_names, np.round(times, 9), angles, meta)
