@@ -149,7 +149,8 @@ def op2_bodies() -> list[Body]:
                              centre=m((-0.0023, 0.037, -0.1120)), cls="visual")]),
             Body(f"{side}_hip_roll_link", f"{side}_hip_yaw_link", f"{side}_hip_roll", (0, 0, -0.0315), (0, 0, 0),
                  (-1, 0, 0), 0.119, m((-0.0189, 0.0371, -0.1404)), (2.822e-5, 8.635e-5, 7.441e-5),
-                 geoms=[Geom("box", f"{side}_hip_servos", (0.0433, 0.0231, 0.0253), centre=m((-0.02245, 0.03425, -0.1357)))]),
+                 geoms=[Geom("box", f"{side}_hip_servos", (0.0433, 0.0231, 0.0253),
+                             centre=m((-0.02245, 0.03425, -0.1357)))]),
             Body(f"{side}_hip_pitch_link", f"{side}_hip_roll_link", f"{side}_hip_pitch", (0, 0, 0), (0, 0, 0),
                  (0, -sign, 0), 0.119, m((-0.0047, 0.0363, -0.1852)), (1.059e-4, 9.792e-5, 3.223e-5),
                  geoms=[Geom("box", f"{side}_thigh", (0.0225, 0.0265, 0.0405), centre=m((-0.0005, 0.037, -0.1775)))]),
@@ -258,7 +259,8 @@ def build_xml() -> str:
              '    <site type="sphere" size="0.006" group="4" rgba="1 0.3 0.1 1"/>',
              '    <default class="collision"/>',
              '    <default class="sole"><geom rgba="0.15 0.15 0.17 1"/></default>',
-             '    <default class="visual"><geom contype="0" conaffinity="0" group="2" rgba="0.6 0.6 0.62 1"/></default>',
+             '    <default class="visual">'
+             '<geom contype="0" conaffinity="0" group="2" rgba="0.6 0.6 0.62 1"/></default>',
              "  </default>",
              "  <worldbody>"]
 
