@@ -1,0 +1,76 @@
+"""``choreo preview``: watch a dance (MP4 with the song, or one PNG), rendered headless."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from choreo.cli.app import app, console, emit_json
+from choreo.errors import ChoreoError
+from choreo.export import read_dance
+from choreo.preview import PreviewOptions, render_still, render_video
+from choreo.preview.camera import CAMERAS
+from choreo.preview.look import QUALITIES
+from choreo.robot import load_robot
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"1280x720"`` -> (1280, 720)."""
+    match = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not match:
+        raise ChoreoError(f"--size {text!r} is not WIDTHxHEIGHT (e.g. 1280x720)")
+    return int(match.group(1)), int(match.group(2))
+
+
+@app.command("preview")
+def preview_command(
+    dance: Path | None = typer.Argument(None, help="Dance file (.npz or any format choreo exports). Omit it to see the robot turn in its stand pose."),
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    output: Path | None = typer.Option(None, "--output", "-o", help="MP4 to write."),
+    audio: Path | None = typer.Option(None, "--audio", help="Song to mux in (default: the one named in the dance file)."),
+    size: str = typer.Option("1280x720", "--size", help="Frame size WIDTHxHEIGHT (even numbers)."),
+    fps: float = typer.Option(30.0, "--fps", help="Video frames per second."),
+    camera: str = typer.Option("track", "--camera", help=f"Camera: {', '.join(CAMERAS)}."),
+    kinematic: bool = typer.Option(False, "--kinematic", help="Pose the model frame by frame instead of simulating it."),
+    human: Path | None = typer.Option(None, "--human", help="Human dance (Tang 2018 DANCE_* folder or .bvh) drawn beside the robot."),
+    png: Path | None = typer.Option(None, "--png", help="Write one frame as PNG instead of a video."),
+    at: float | None = typer.Option(None, "--at", help="Time (s) of the --png frame (default: the middle of the dance)."),
+    quality: str = typer.Option("fast", "--quality", help=f"Render quality: {', '.join(QUALITIES)} (high: shadows, reflections, antialiasing; slower)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite the output if it exists."),
+    json_out: bool = typer.Option(False, "--json", help="Print what was written as JSON."),
+) -> None:
+    """Render a dance off-screen: by default the simulated robot (a fall shows as a fall), with the song."""
+    if (output is None) == (png is None):
+        raise ChoreoError("give either -o OUT.mp4 (a video) or --png FILE (one frame)")
+    if at is not None and png is None:
+        raise ChoreoError("--at applies to --png only")
+    width, height = parse_size(size)
+    options = PreviewOptions(width=width, height=height, fps=fps, camera=camera, kinematic=kinematic,
+                             quality=quality, audio=audio, human=human)
+    options.check()
+    bot = load_robot(robot)
+    traj = read_dance(dance, bot) if dance is not None else None
+    if png is not None:
+        result = render_still(bot, traj, png, at_s=at, options=options, force=force)
+    else:
+        with Progress(TextColumn("[bold]rendering"), BarColumn(), MofNCompleteColumn(), TextColumn("frames"),
+                      TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=True) as bar:
+            task = bar.add_task("render", total=None)
+
+            def report(done: int, total: int) -> None:
+                bar.update(task, completed=done, total=total)
+
+            result = render_video(bot, traj, output, options=options, force=force, progress=report)
+    for warning in result.warnings:
+        console.print(f"[yellow]warning:[/yellow] {warning}")
+    if json_out:
+        emit_json(result.to_dict())
+        return
+    what = f"{result.frames} frames, {result.duration_s:.1f} s" if result.kind == "video" else "1 frame"
+    fall = "" if result.fall_time_s is None else f"; [red]falls at {result.fall_time_s:.2f} s[/red]"
+    speed = f", {result.duration_s / result.render_s:.1f}x real time" if result.kind == "video" and result.render_s else ""
+    console.print(f"wrote {result.output} ({what}, {result.width}x{result.height}, {result.mode}{fall}) "
+                  f"in {result.total_s:.1f} s{speed}")

@@ -1,0 +1,192 @@
+"""Headless OpenGL for MuJoCo's off-screen renderer: pick a working backend by itself.
+
+MuJoCo reads ``MUJOCO_GL`` once, when ``mujoco`` is imported (``mujoco.rendering.classic.gl_context``),
+and PyOpenGL fixes its platform when ``OpenGL`` is first imported. choreo imports ``mujoco`` long
+before anything is rendered, so the backend is chosen like this:
+
+1. ``$MUJOCO_GL`` set by the user wins (``egl``, ``osmesa``, ``glfw``, ...).
+2. Otherwise each of :data:`BACKENDS` is tried in a fresh Python subprocess (a failed GL
+   initialisation cannot be undone in-process), and the first that renders a frame is used.
+3. The chosen backend is bound in this process by setting ``MUJOCO_GL`` (and ``PYOPENGL_PLATFORM``)
+   and reloading MuJoCo's ``gl_context`` module, which :class:`mujoco.Renderer` reads at construction.
+
+Where nothing works, :class:`choreo.errors.RenderError` names the Debian packages to install.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import subprocess
+import sys
+import warnings
+
+import mujoco
+import numpy as np
+
+from choreo.errors import RenderError
+
+BACKENDS = ("egl", "osmesa")
+"""Headless backends tried in this order."""
+
+SYSTEM_PACKAGES = {
+    "egl": ("libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libopengl0"),
+    "osmesa": ("libosmesa6",),
+}
+"""Debian/Ubuntu packages each backend needs (Mesa software rendering is enough; no GPU)."""
+
+_INSTALL_HINT = (
+    "install headless OpenGL ('apt-get install " + " ".join(SYSTEM_PACKAGES["egl"] + SYSTEM_PACKAGES["osmesa"]) + "')"
+)
+
+_PROBE = """
+import mujoco
+m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom type="sphere" size="0.1"/></worldbody></mujoco>')
+r = mujoco.Renderer(m, 16, 16)
+r.update_scene(mujoco.MjData(m))
+r.render()
+r.close()
+print("ok")
+"""
+
+_chosen: str | None = None
+_user_backend: str | None = None
+_probe_errors: dict[str, str] = {}
+
+
+def probe(backend: str, timeout_s: float = 60.0) -> str | None:
+    """Try ``backend`` in a fresh interpreter. Returns ``None`` if it renders, else the last error line."""
+    env = {**os.environ, "MUJOCO_GL": backend}
+    env.pop("PYOPENGL_PLATFORM", None)
+    if backend in ("egl", "osmesa"):
+        env["PYOPENGL_PLATFORM"] = backend
+    try:
+        proc = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True,
+                              timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return f"timed out after {timeout_s:.0f} s"
+    if proc.returncode == 0 and proc.stdout.strip().endswith("ok"):
+        return None
+    lines = [ln.strip() for ln in proc.stderr.splitlines() if ln.strip()]
+    return lines[-1] if lines else f"exit status {proc.returncode}"
+
+
+def select_backend() -> str:
+    """The GL backend to render with (``$MUJOCO_GL`` if set, else the first of :data:`BACKENDS` that works)."""
+    global _chosen, _user_backend
+    if _chosen is not None:
+        return _chosen
+    requested = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if requested:
+        _chosen = _user_backend = requested
+        return requested
+    for backend in BACKENDS:
+        error = probe(backend)
+        if error is None:
+            _chosen = backend
+            return backend
+        _probe_errors[backend] = error
+    tried = "; ".join(f"{b}: {e}" for b, e in _probe_errors.items())
+    raise RenderError(f"no headless OpenGL backend works here ({tried}); {_INSTALL_HINT}, "
+                      "or set MUJOCO_GL to a backend that works here")
+
+
+def _failure(backend: str, message: str) -> str:
+    """The one-line error for a backend that does not render."""
+    if _chosen_by_user():
+        return (f"off-screen rendering with MUJOCO_GL={backend} failed ({message}); unset MUJOCO_GL to let choreo "
+                f"pick a headless backend ({', '.join(BACKENDS)}), or {_INSTALL_HINT}")
+    return f"off-screen rendering with MUJOCO_GL={backend} failed ({message}); {_INSTALL_HINT}"
+
+
+def _chosen_by_user() -> bool:
+    return _user_backend is not None
+
+
+def activate(backend: str) -> None:
+    """Make :class:`mujoco.Renderer` use ``backend`` in this process."""
+    from mujoco.rendering.classic import gl_context
+
+    platform = os.environ.get("PYOPENGL_PLATFORM")
+    if backend in ("egl", "osmesa"):
+        if "OpenGL" in sys.modules and platform not in (None, backend):
+            raise RenderError(
+                f"PyOpenGL was already set up for {platform!r} in this process, so MUJOCO_GL={backend} cannot be "
+                f"used; set MUJOCO_GL={platform} or start a new process"
+            )
+        os.environ["PYOPENGL_PLATFORM"] = backend
+    os.environ["MUJOCO_GL"] = backend
+    if getattr(gl_context, "_MUJOCO_GL", None) != backend:
+        try:
+            importlib.reload(gl_context)
+        except Exception as exc:  # MuJoCo raises RuntimeError for an invalid MUJOCO_GL
+            raise RenderError(_failure(backend, " ".join(str(exc).split()))) from None
+
+
+class OffscreenRenderer:
+    """Renders ``model``'s scene off-screen into ``width`` x ``height`` RGB buffers.
+
+    A thin layer over MuJoCo's documented rendering calls (``mjv_updateScene``, ``mjr_render``,
+    ``mjr_readPixels``) that, unlike :class:`mujoco.Renderer`, leaves the rows in OpenGL's
+    bottom-up order: flipping costs two full-frame copies, while ffmpeg's ``vflip`` is free.
+    Close it (or use it as a context manager) when done.
+    """
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int, max_geom: int = 10000) -> None:
+        self.model, self.width, self.height = model, int(width), int(height)
+        self.backend = select_backend()
+        activate(self.backend)
+        from mujoco.rendering.classic import gl_context
+
+        self._gl = None
+        self._context = None
+        try:
+            with warnings.catch_warnings(record=True) as caught:  # GLFW reports a missing display as warnings
+                warnings.simplefilter("always")
+                self._gl = gl_context.GLContext(self.width, self.height)
+                self._gl.make_current()
+                self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+                mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        except Exception as exc:
+            self.close()
+            message = " ".join(str(w.message) for w in caught[:1]) or " ".join(str(exc).split())
+            raise RenderError(_failure(self.backend, message)) from None
+        if self._context.currentBuffer != mujoco.mjtFramebuffer.mjFB_OFFSCREEN:
+            self.close()
+            raise RenderError(_failure(self.backend, "no off-screen framebuffer"))
+        self.scene = mujoco.MjvScene(model, maxgeom=max_geom)
+        self.option = mujoco.MjvOption()
+        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
+
+    def render(self, data: mujoco.MjData, camera: mujoco.MjvCamera, out: np.ndarray) -> np.ndarray:
+        """Draw ``data`` seen by ``camera`` into ``out`` (height, width, 3) uint8, bottom row first."""
+        if self._context is None:
+            raise RenderError("the renderer is closed")
+        if out.shape != (self.height, self.width, 3) or out.dtype != np.uint8 or not out.flags.c_contiguous:
+            raise RenderError(f"render buffer must be C-contiguous ({self.height}, {self.width}, 3) uint8")
+        self._gl.make_current()
+        mujoco.mjv_updateScene(self.model, data, self.option, None, camera, mujoco.mjtCatBit.mjCAT_ALL, self.scene)
+        mujoco.mjr_render(self._rect, self.scene, self._context)
+        mujoco.mjr_readPixels(out, None, self._rect, self._context)
+        return out
+
+    def close(self) -> None:
+        if self._context is not None:
+            if self._gl is not None:
+                self._gl.make_current()
+            self._context.free()
+            self._context = None
+        if self._gl is not None:
+            self._gl.free()
+            self._gl = None
+
+    def __enter__(self) -> OffscreenRenderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def system_packages() -> list[str]:
+    """Every Debian package of :data:`SYSTEM_PACKAGES`, in order."""
+    return [p for backend in BACKENDS for p in SYSTEM_PACKAGES[backend]]

@@ -1,0 +1,145 @@
+"""The look of a preview: the robot's simulation scene dressed for the camera, and render quality.
+
+The render model is :func:`choreo.robot.scene.build_spec` (the very scene the physics runs) plus
+things that only change pixels: a checker floor (so drift is visible), a gradient sky, a key light
+and an off-screen buffer of the video's size. It adds no bodies or joints, so its ``qpos`` is the
+simulation's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from choreo.errors import ChoreoError, RobotConfigError
+from choreo.robot.model import Robot
+from choreo.robot.scene import FLOOR_NAME, build_spec
+
+
+@dataclass(frozen=True)
+class Quality:
+    """Render settings. Shadows, reflections and multisampling cost most with Mesa's software GL."""
+
+    name: str
+    shadows: bool
+    reflections: bool
+    multisamples: int
+    sky: bool  # gradient skybox (else a dark background)
+    checker: bool  # textured checker floor to the horizon (else a finite floor with grid lines)
+
+
+QUALITIES = {
+    "fast": Quality("fast", shadows=False, reflections=False, multisamples=0, sky=False, checker=False),
+    "high": Quality("high", shadows=True, reflections=True, multisamples=4, sky=True, checker=True),
+}
+DEFAULT_QUALITY = "fast"
+HIDDEN_GROUP = 5
+"""Geom group not drawn by default (MuJoCo shows groups 0-2)."""
+
+
+def quality(name: str) -> Quality:
+    if name not in QUALITIES:
+        raise ChoreoError(f"unknown quality {name!r}; use one of {', '.join(QUALITIES)}")
+    return QUALITIES[name]
+
+
+def render_model(robot: Robot, width: int, height: int, look: Quality) -> mujoco.MjModel:
+    """The robot's scene dressed for the camera, with an off-screen buffer of ``width`` x ``height``."""
+    spec = build_spec(robot.config)
+    cell = max(0.05, round(robot.height_m / 2.0, 2))  # floor square (m), about half the robot's height
+    floor = spec.geom(FLOOR_NAME)
+    if floor is not None:
+        if look.checker:
+            _checker_floor(spec, floor, cell, look)
+        else:
+            _grid_floor(spec, floor, cell, half=max(3.0, 6.0 * robot.height_m))
+    if look.sky:
+        spec.add_texture(name="choreo_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+                         builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.42, 0.50, 0.60],
+                         rgb2=[0.05, 0.06, 0.08], width=256, height=1536)
+        spec.visual.rgba.haze = [0.30, 0.36, 0.44, 1.0]
+    key = spec.worldbody.add_light(name="choreo_key_light", pos=[2.0, -1.5, 3.0], dir=[-2.0, 1.5, -3.0],
+                                   type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=look.shadows)
+    key.diffuse = [0.5, 0.5, 0.5]
+    key.specular = [0.2, 0.2, 0.2]
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
+    spec.visual.headlight.specular = [0.1, 0.1, 0.1]
+    spec.visual.global_.offwidth = int(width)
+    spec.visual.global_.offheight = int(height)
+    spec.visual.quality.offsamples = int(look.multisamples)
+    spec.visual.quality.shadowsize = 2048
+    spec.visual.map.zfar = 60.0
+    try:
+        model = spec.compile()
+    except Exception as exc:
+        raise RobotConfigError(f"robot {robot.name} does not compile for rendering: {exc}") from None
+    if model.nq != robot.mj_model.nq:
+        raise RobotConfigError(f"robot {robot.name}: render model has nq {model.nq}, simulation {robot.mj_model.nq}")
+    return model
+
+
+def _checker_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, look: Quality) -> None:
+    """An infinite floor with a checker texture (squares of ``cell`` m)."""
+    spec.add_texture(name="choreo_checker", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                     builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, rgb1=[0.30, 0.33, 0.37], rgb2=[0.22, 0.24, 0.28],
+                     mark=mujoco.mjtMark.mjMARK_EDGE, markrgb=[0.55, 0.58, 0.62], width=256, height=256)
+    material = spec.add_material(name="choreo_floor_material", texrepeat=[1.0 / (2 * cell)] * 2, texuniform=True,
+                                 reflectance=0.15 if look.reflections else 0.0)
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "choreo_checker"
+    floor.material = "choreo_floor_material"
+    floor.rgba = [1.0, 1.0, 1.0, 1.0]
+
+
+def _grid_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, half: float) -> None:
+    """A finite floor (``2 half`` m square) with grid lines every ``cell`` m, as two meshes.
+
+    Mesa's software renderer pays mostly per draw call and per textured pixel: one quad and one
+    mesh holding every grid line cost about as much as a bare floor (docs/performance.md), while
+    one box per line or a texture would cost several milliseconds a frame.
+    """
+    floor.group = HIDDEN_GROUP  # the physics floor stays; its look is replaced by the meshes below
+    quad = np.array([[-half, -half, 0.0], [half, -half, 0.0], [half, half, 0.0], [-half, half, 0.0]])
+    _add_flat_mesh(spec, "choreo_floor_look", quad, np.array([[0, 1, 2], [0, 2, 3]]), z=0.0,
+                   rgba=[0.20, 0.22, 0.25, 1.0])
+    ks = np.arange(-np.floor(half / cell), np.floor(half / cell) + 1) * cell
+    width = max(0.0025, cell / 80.0)
+    vertices, faces = [], []
+    for k in ks:
+        for corners in (
+            [[-half, k - width], [half, k - width], [half, k + width], [-half, k + width]],
+            [[k - width, -half], [k + width, -half], [k + width, half], [k - width, half]],
+        ):
+            base = len(vertices)
+            vertices.extend([x, y, 0.0] for x, y in corners)
+            faces.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]])
+    _add_flat_mesh(spec, "choreo_floor_grid", np.array(vertices), np.array(faces), z=0.0008,
+                   rgba=[0.42, 0.44, 0.48, 1.0])
+
+
+def _add_flat_mesh(spec: mujoco.MjSpec, name: str, vertices: np.ndarray, faces: np.ndarray, z: float,
+                   rgba: list[float]) -> None:
+    """A visual-only mesh geom (no collisions, no mass) fixed to the world."""
+    mesh = spec.add_mesh(name=name, uservert=vertices.ravel().tolist(), userface=faces.ravel().tolist())
+    mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+    spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, pos=[0.0, 0.0, z],
+                            contype=0, conaffinity=0, group=1, rgba=rgba)
+
+
+def apply_flags(scene: mujoco.MjvScene, look: Quality) -> None:
+    """Switch the costly render effects of ``scene`` on or off as ``look`` says."""
+    scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = look.shadows
+    scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = look.reflections
+    scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = look.sky
+    scene.flags[mujoco.mjtRndFlag.mjRND_HAZE] = look.sky
+
+
+def visual_faces(model: mujoco.MjModel) -> int:
+    """Mesh triangles drawn in the default geom groups (0-2): what the software renderer pays per frame."""
+    faces = 0
+    for g in np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_MESH):
+        if model.geom_group[g] <= 2:
+            faces += int(model.mesh_facenum[model.geom_dataid[g]])
+    return faces

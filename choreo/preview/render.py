@@ -1,0 +1,309 @@
+"""``choreo preview``: a video (or one still) of a robot dancing, rendered headless.
+
+By default the video shows what the physics does: the dance is played in MuJoCo exactly as
+:class:`choreo.simulation.Simulator` plays it (so a fall shows as a fall, marked at t_f), and the
+recorded poses are rendered off-screen. ``kinematic=True`` poses the model frame by frame instead.
+Without a dance, the robot turns in its stand pose.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+from PIL import Image
+
+from choreo.errors import AudioError, ChoreoError, RenderError
+from choreo.fileio import check_output_path, write_bytes_atomic
+from choreo.preview import camera as cameras
+from choreo.preview import gl
+from choreo.preview.human import SkeletonPanel, load_human
+from choreo.preview.look import DEFAULT_QUALITY, apply_flags, quality, render_model
+from choreo.preview.motion import kinematic_poses, physics_poses, pose_sequence
+from choreo.preview.overlay import Overlay
+from choreo.preview.video import VideoEncoder, check_audio
+from choreo.robot.model import Robot
+from choreo.trajectory import Trajectory
+
+TURNTABLE_S = 6.0
+"""Length (s) of the stand-pose turntable shown when no dance is given (one full turn)."""
+MAX_SIZE = (3840, 2160)
+SONG_KEYS = ("song_path", "audio_path", "song")
+"""Dance metadata keys that may name the dance's song."""
+START_KEYS = ("audio_start_s", "song_start_s", "start_s")
+"""Dance metadata keys that may give the song time (s) of the dance's first frame."""
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class PreviewOptions:
+    """What to render. ``size`` in pixels (even numbers), ``fps`` frames per second."""
+
+    width: int = 1280
+    height: int = 720
+    fps: float = 30.0
+    camera: str = "track"
+    kinematic: bool = False
+    quality: str = DEFAULT_QUALITY
+    audio: Path | None = None
+    human: Path | None = None
+
+    def check(self) -> None:
+        if not (64 <= self.width <= MAX_SIZE[0] and 64 <= self.height <= MAX_SIZE[1]):
+            raise ChoreoError(f"size {self.width}x{self.height} is out of range; use 64x64 to {MAX_SIZE[0]}x{MAX_SIZE[1]}")
+        if self.width % 2 or self.height % 2:
+            raise ChoreoError(f"size {self.width}x{self.height}: width and height must be even (H.264 needs it)")
+        if not 1.0 <= self.fps <= 120.0:
+            raise ChoreoError(f"fps {self.fps:g} is out of range; use 1 to 120")
+        if self.camera not in cameras.CAMERAS:
+            raise ChoreoError(f"unknown camera {self.camera!r}; use one of {', '.join(cameras.CAMERAS)}")
+        quality(self.quality)
+
+
+@dataclass
+class PreviewResult:
+    """What was written: ``output`` path, ``frames`` at ``fps`` covering ``duration_s``; ``render_s`` wall time."""
+
+    output: str
+    kind: str  # "video" or "png"
+    frames: int
+    fps: float
+    duration_s: float
+    render_s: float
+    total_s: float
+    width: int
+    height: int
+    robot: str
+    mode: str  # "physics", "kinematic" or "stand"
+    camera: str
+    quality: str
+    gl_backend: str
+    audio: str | None = None
+    beats: int = 0
+    fall_time_s: float | None = None
+    fall_reason: str | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        for key in ("duration_s", "render_s", "total_s"):
+            out[key] = round(out[key], 3)
+        out["speed_x_realtime"] = round(self.duration_s / self.render_s, 2) if self.render_s > 0 else None
+        return out
+
+
+@dataclass
+class _Plan:
+    """Everything decided before the first frame."""
+
+    times: np.ndarray  # (N,) s
+    qpos: np.ndarray  # (N, nq)
+    mode: str
+    camera: str
+    duration_s: float
+    audio: Path | None = None
+    audio_start_s: float = 0.0
+    beat_times: np.ndarray | None = None
+    fall_time_s: float | None = None
+    fall_reason: str | None = None
+    human: SkeletonPanel | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+def render_video(robot: Robot, trajectory: Trajectory | None, output: Path, options: PreviewOptions = PreviewOptions(),
+                 force: bool = False, progress: Progress | None = None) -> PreviewResult:
+    """Render ``trajectory`` on ``robot`` (None: the stand-pose turntable) to an MP4 at ``output``."""
+    started = time.perf_counter()
+    options.check()
+    output = check_output_path(Path(output), force)
+    if output.suffix.lower() != ".mp4":
+        raise ChoreoError(f"{output}: the video is written as MP4; give an output name ending in .mp4")
+    n = _frame_count(trajectory, options.fps)
+    plan = _plan(robot, trajectory, np.arange(n) / options.fps, options)
+    backend = gl.select_backend()
+    loop_start = time.perf_counter()
+    with _FrameMaker(robot, plan, options) as maker, VideoEncoder(
+        output, options.width, options.height, options.fps, n, audio=plan.audio, audio_start_s=plan.audio_start_s,
+        bottom_up=True,
+    ) as encoder:
+        for i in range(n):
+            encoder.write(maker.frame(i))
+            if progress is not None:
+                progress(i + 1, n)
+    finished = time.perf_counter()
+    return _result(robot, plan, options, output, "video", n, finished - loop_start, finished - started, backend)
+
+
+def render_still(robot: Robot, trajectory: Trajectory | None, output: Path, at_s: float | None = None,
+                 options: PreviewOptions = PreviewOptions(), force: bool = False) -> PreviewResult:
+    """Render one frame at ``at_s`` seconds (default: the middle of the dance) to a PNG at ``output``."""
+    started = time.perf_counter()
+    options.check()
+    output = check_output_path(Path(output), force)
+    if output.suffix.lower() != ".png":
+        raise ChoreoError(f"{output}: the still is written as PNG; give an output name ending in .png")
+    duration = _duration(trajectory)
+    if at_s is None:
+        at_s = 0.5 * duration
+    if not 0.0 <= at_s <= duration + 1e-9:
+        raise ChoreoError(f"--at {at_s:g} s is outside the dance (0 to {duration:.2f} s)")
+    plan = _plan(robot, trajectory, np.array([float(at_s)]), options, with_audio=False)
+    backend = gl.select_backend()
+    loop_start = time.perf_counter()
+    with _FrameMaker(robot, plan, options) as maker:
+        frame = np.flipud(maker.frame(0))
+    buffer = io.BytesIO()
+    Image.fromarray(frame).save(buffer, format="PNG")
+    write_bytes_atomic(output, buffer.getvalue())
+    finished = time.perf_counter()
+    return _result(robot, plan, options, output, "png", 1, finished - loop_start, finished - started, backend)
+
+
+# --- planning ------------------------------------------------------------------------------------
+def _duration(trajectory: Trajectory | None) -> float:
+    return TURNTABLE_S if trajectory is None else trajectory.duration_s
+
+
+def _frame_count(trajectory: Trajectory | None, fps: float) -> int:
+    return max(1, int(round(_duration(trajectory) * fps)))
+
+
+def _plan(robot: Robot, trajectory: Trajectory | None, times: np.ndarray, options: PreviewOptions,
+          with_audio: bool = True) -> _Plan:
+    if trajectory is None:
+        qpos = np.repeat(pose_sequence(robot, robot.stand_pose[None, :]), times.size, axis=0)
+        plan = _Plan(times, qpos, "stand", "orbit", TURNTABLE_S)
+        if with_audio and options.audio is not None:
+            check_audio(options.audio)
+            plan.audio = Path(options.audio)
+        return plan
+    robot.check_joint_names(trajectory.joint_names)
+    if options.kinematic:
+        plan = _Plan(times, kinematic_poses(robot, trajectory, times), "kinematic", options.camera,
+                     trajectory.duration_s)
+    else:
+        qpos, result = physics_poses(robot, trajectory, times)
+        plan = _Plan(times, qpos, "physics", options.camera, trajectory.duration_s,
+                     fall_time_s=result.fall_time_s, fall_reason=result.fall_reason)
+    plan.audio_start_s = _metadata_float(trajectory.metadata, START_KEYS)
+    song = Path(options.audio) if options.audio is not None else _metadata_song(trajectory, plan.warnings)
+    if song is not None:
+        if with_audio:
+            check_audio(song)
+            plan.audio = song
+        plan.beat_times = _beat_times(song, plan.audio_start_s, plan.duration_s, plan.warnings)
+    if options.human is not None:
+        motion = load_human(options.human)
+        offset = plan.audio_start_s - motion.start_s
+        plan.human = SkeletonPanel(motion, options.width // 2, options.height, offset_s=offset)
+    return plan
+
+
+def _metadata_song(trajectory: Trajectory, warnings: list[str]) -> Path | None:
+    for key in SONG_KEYS:
+        value = trajectory.metadata.get(key)
+        if value:
+            path = Path(str(value)).expanduser()
+            if path.is_file():
+                return path
+            warnings.append(f"the dance's song {path} was not found; the video is silent (give --audio SONG)")
+            return None
+    return None
+
+
+def _metadata_float(metadata: dict[str, Any], keys: tuple[str, ...]) -> float:
+    for key in keys:
+        value = metadata.get(key)
+        if isinstance(value, (int, float)) and np.isfinite(value):
+            return float(value)
+    return 0.0
+
+
+def _beat_times(song: Path, start_s: float, duration_s: float, warnings: list[str]) -> np.ndarray | None:
+    """Beat times (B,) in video time from :func:`choreo.features.features_for_file`, or None if unavailable."""
+    try:
+        from choreo.features import features_for_file
+    except ImportError:
+        warnings.append("choreo.features is not available; no beat indicator")
+        return None
+    try:
+        beats = np.asarray(features_for_file(song).beat_times, dtype=np.float64) - start_s
+    except ChoreoError as exc:
+        warnings.append(f"no beat indicator: {exc}")
+        return None
+    return beats[(beats >= 0) & (beats <= duration_s + 1e-9)]
+
+
+def _result(robot: Robot, plan: _Plan, options: PreviewOptions, output: Path, kind: str, frames: int,
+            render_s: float, total_s: float, backend: str) -> PreviewResult:
+    return PreviewResult(
+        output=str(output), kind=kind, frames=frames, fps=options.fps,
+        duration_s=frames / options.fps if kind == "video" else 0.0, render_s=render_s, total_s=total_s,
+        width=options.width, height=options.height, robot=robot.name, mode=plan.mode, camera=plan.camera,
+        quality=options.quality, gl_backend=backend, audio=str(plan.audio) if plan.audio else None,
+        beats=0 if plan.beat_times is None else int(plan.beat_times.size),
+        fall_time_s=plan.fall_time_s, fall_reason=plan.fall_reason, warnings=list(plan.warnings),
+    )
+
+
+# --- frames ---------------------------------------------------------------------------------------
+class _FrameMaker:
+    """Renders frame ``i`` of a :class:`_Plan`: robot view, optional human panel, overlays.
+
+    Frames come bottom row first (OpenGL's order, see :class:`gl.OffscreenRenderer`); overlays are
+    drawn through a flipped view, and the encoder flips the video back for free.
+    """
+
+    def __init__(self, robot: Robot, plan: _Plan, options: PreviewOptions) -> None:
+        self.plan = plan
+        look = quality(options.quality)
+        self.width, self.height = options.width, options.height
+        self.view_width = self.width - (plan.human.width if plan.human is not None else 0)
+        self.model = render_model(robot, self.view_width, self.height, look)
+        self.data = mujoco.MjData(self.model)
+        aspect = self.view_width / self.height
+        orbit_period = plan.duration_s if plan.mode == "stand" else cameras.ORBIT_PERIOD_S
+        self.path = cameras.camera_path(plan.camera, plan.times, plan.qpos[:, :2], robot.height_m,
+                                        float(self.model.vis.global_.fovy), aspect, orbit_period_s=orbit_period)
+        self.camera = mujoco.MjvCamera()
+        self.frame_buffer = np.zeros((self.height, self.width, 3), dtype=np.uint8)
+        self.upright = self.frame_buffer[::-1]  # the same pixels, top row first
+        self.view_buffer = (self.frame_buffer if plan.human is None
+                            else np.zeros((self.height, self.view_width, 3), dtype=np.uint8))
+        song = plan.audio.stem if plan.audio is not None else None
+        mode = {"physics": "simulated (MuJoCo)", "kinematic": "kinematic poses", "stand": "stand pose"}[plan.mode]
+        self.overlay = Overlay(self.width, self.height, plan.duration_s, robot.config.display_name or robot.name,
+                               " | ".join(p for p in (song, mode) if p), beat_times=plan.beat_times,
+                               fall_time_s=plan.fall_time_s, fall_reason=plan.fall_reason)
+        self.renderer = gl.OffscreenRenderer(self.model, self.view_width, self.height)
+        apply_flags(self.renderer.scene, look)
+
+    def frame(self, i: int) -> np.ndarray:
+        """Frame ``i`` (height, width, 3) uint8, bottom row first (a buffer reused by the next call)."""
+        self.data.qpos[:] = self.plan.qpos[i]
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+        self.path.apply(self.camera, i)
+        self.renderer.render(self.data, self.camera, self.view_buffer)
+        t = float(self.plan.times[i])
+        if self.plan.human is not None:
+            self.frame_buffer[:, :self.view_width] = self.view_buffer
+            self.upright[:, self.view_width:] = self.plan.human.render(t)
+        self.overlay.draw(self.upright, t)
+        return self.frame_buffer
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def __enter__(self) -> _FrameMaker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,161 @@
+"""Encoding: raw RGB frames piped to ffmpeg (from imageio-ffmpeg), H.264 + AAC in an MP4.
+
+Frames go through a pipe (no temporary images). The MP4 is written to a temporary file beside the
+output and renamed onto it only when ffmpeg has finished cleanly, so an interrupted render
+(Ctrl-C, an error) leaves no broken video behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+import tempfile
+from pathlib import Path
+from types import TracebackType
+
+import imageio_ffmpeg
+import numpy as np
+
+from choreo.errors import AudioError, RenderError
+from choreo.fileio import atomic_path
+
+PRESET = "superfast"
+"""x264 speed preset (see docs/performance.md: 'superfast' keeps 1280x720 at 30 fps above 3x real time)."""
+CRF = 23
+"""x264 constant-rate factor (lower: better and bigger)."""
+AUDIO_BITRATE = "160k"
+
+
+def ffmpeg_exe() -> str:
+    """Path of the ffmpeg binary shipped by imageio-ffmpeg."""
+    try:
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except Exception as exc:  # RuntimeError when no binary is available for this platform
+        raise RenderError(f"no ffmpeg binary: {exc}; reinstall imageio-ffmpeg") from None
+
+
+def check_audio(path: Path) -> None:
+    """Raise :class:`AudioError` unless ffmpeg finds an audio stream in ``path``."""
+    path = Path(path)
+    if not path.is_file():
+        raise AudioError(f"song {path} does not exist; give an existing audio file with --audio")
+    proc = subprocess.run([ffmpeg_exe(), "-hide_banner", "-nostdin", "-i", str(path)], capture_output=True,
+                          text=True, errors="replace", timeout=60)
+    if " Audio: " not in proc.stderr:
+        raise AudioError(f"{path} has no audio stream ffmpeg can read; give an mp3, wav, flac, ogg or m4a file")
+
+
+class VideoEncoder:
+    """Writes ``width`` x ``height`` RGB frames at ``fps`` to an MP4, with ``audio`` muxed in.
+
+    ``audio_start_s`` is the song time of the first frame. The audio track is cut (or padded with
+    silence) to the video's length ``frames / fps``. ``bottom_up``: frames come bottom row first (as
+    OpenGL reads them); ffmpeg flips them. Use as a context manager; :meth:`write` each frame.
+    """
+
+    def __init__(self, path: Path, width: int, height: int, fps: float, frames: int,
+                 audio: Path | None = None, audio_start_s: float = 0.0, bottom_up: bool = False) -> None:
+        if width % 2 or height % 2:
+            raise RenderError(f"H.264 needs an even frame size, got {width}x{height}")
+        self.path = Path(path)
+        self.width, self.height, self.fps, self.frames = int(width), int(height), float(fps), int(frames)
+        self.audio = Path(audio) if audio is not None else None
+        self.audio_start_s = float(audio_start_s)
+        self.bottom_up = bool(bottom_up)
+        self.written = 0
+        self._stack = contextlib.ExitStack()
+        self._proc: subprocess.Popen | None = None
+        self._log = None
+
+    def command(self, out: Path) -> list[str]:
+        duration = f"{self.frames / self.fps:.6f}"
+        cmd = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y",
+               "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{self.width}x{self.height}",
+               "-framerate", f"{self.fps:g}", "-i", "pipe:0"]
+        if self.audio is not None:
+            if self.audio_start_s > 0:
+                cmd += ["-ss", f"{self.audio_start_s:.6f}"]
+            cmd += ["-i", str(self.audio)]
+        if self.bottom_up:
+            cmd += ["-vf", "vflip"]
+        cmd += ["-map", "0:v:0", "-c:v", "libx264", "-preset", PRESET, "-crf", str(CRF), "-pix_fmt", "yuv420p"]
+        if self.audio is not None:
+            cmd += ["-map", "1:a:0", "-c:a", "aac", "-b:a", AUDIO_BITRATE, "-ac", "2", "-af", "apad"]
+        cmd += ["-t", duration, "-movflags", "+faststart", "-f", "mp4", str(out)]
+        return cmd
+
+    def __enter__(self) -> VideoEncoder:
+        self._stack = contextlib.ExitStack()
+        tmp = self._stack.enter_context(atomic_path(self.path, suffix=".mp4"))
+        self._log = self._stack.enter_context(tempfile.TemporaryFile())
+        try:
+            self._proc = subprocess.Popen(self.command(tmp), stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                          stderr=self._log, start_new_session=True)  # Ctrl-C reaches us only
+        except OSError as exc:
+            error = RenderError(f"cannot start ffmpeg: {exc}")
+            self._abort(error)
+            raise error from None
+        return self
+
+    def write(self, frame: np.ndarray) -> None:
+        """Append one frame (height, width, 3) uint8."""
+        if frame.shape != (self.height, self.width, 3) or frame.dtype != np.uint8:
+            raise RenderError(f"frame of shape {frame.shape} {frame.dtype}; expected ({self.height}, {self.width}, 3) uint8")
+        assert self._proc is not None and self._proc.stdin is not None
+        try:
+            self._proc.stdin.write(memoryview(np.ascontiguousarray(frame)).cast("B"))
+        except BrokenPipeError:
+            self._proc.wait()
+            raise RenderError(f"ffmpeg stopped while encoding: {self._error_text()}") from None
+        self.written += 1
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc is not None:
+            self._abort(exc)
+            return
+        assert self._proc is not None and self._proc.stdin is not None
+        try:
+            self._proc.stdin.close()
+        except BrokenPipeError:
+            pass
+        code = self._proc.wait()
+        if code != 0:
+            error = RenderError(f"ffmpeg failed (exit {code}): {self._error_text()}")
+            self._abort(error)
+            raise error
+        self._stack.close()  # renames the finished MP4 onto the output path
+
+    def _error_text(self) -> str:
+        if self._log is None:
+            return "no log"
+        self._log.seek(0)
+        lines = [ln.strip() for ln in self._log.read().decode("utf-8", "replace").splitlines() if ln.strip()]
+        return lines[-1] if lines else "no message"
+
+    def _abort(self, exc: BaseException) -> None:
+        """Stop ffmpeg and delete the temporary file (nothing is renamed onto the output)."""
+        if self._proc is not None:
+            if self._proc.poll() is None:
+                self._proc.kill()
+            self._proc.wait()
+            if self._proc.stdin is not None:
+                with contextlib.suppress(OSError):
+                    self._proc.stdin.close()
+        self._stack.__exit__(type(exc), exc, exc.__traceback__)
+
+
+def probe(path: Path) -> dict[str, object]:
+    """What ffmpeg reports about a media file: ``{"video": bool, "audio": bool, "duration_s": float | None}``."""
+    proc = subprocess.run([ffmpeg_exe(), "-hide_banner", "-nostdin", "-i", str(path)], capture_output=True,
+                          text=True, errors="replace", timeout=60)
+    text = proc.stderr
+    duration = None
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith("Duration:"):
+            stamp = line.split(",")[0].split()[1]
+            if stamp != "N/A":
+                h, m, s = stamp.split(":")
+                duration = int(h) * 3600 + int(m) * 60 + float(s)
+    return {"video": " Video: " in text, "audio": " Audio: " in text, "duration_s": duration}
