@@ -63,7 +63,7 @@ def load_audio(path: str | os.PathLike, sr: int = ANALYSIS_SR) -> tuple[np.ndarr
         raise AudioError(
             f"{path} is only {duration_s:.2f} s long; choreo needs at least {MIN_DURATION_S:.0f} s of music"
         )
-    peak = float(np.max(np.abs(samples)))
+    peak = max(float(samples.max()), -float(samples.min()))  # no |x| copy of a long song
     if not np.isfinite(peak):
         raise AudioError(f"{path} decodes to invalid samples (NaN or infinity); re-encode it, e.g. as wav or flac")
     if peak < SILENCE_PEAK:

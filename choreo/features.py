@@ -179,7 +179,7 @@ def music_features(samples: np.ndarray, sr: int) -> MusicFeatures:
     duration_s = len(y) / ANALYSIS_SR
     if duration_s < MIN_DURATION_S:
         raise AudioError(f"audio is only {duration_s:.2f} s long; choreo needs at least {MIN_DURATION_S:.0f} s of music")
-    peak = float(np.max(np.abs(y)))
+    peak = max(float(y.max()), -float(y.min()))
     if not peak >= SILENCE_PEAK:
         raise AudioError("audio is silent or invalid (peak below -60 dBFS or NaN); give a song with audible music")
 
