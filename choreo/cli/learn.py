@@ -1,0 +1,139 @@
+"""``choreo train`` (DanceHAT training with MuJoCo in the loop) and ``choreo evaluate`` (Table II)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from choreo.cli.app import app, console, emit_json
+from choreo.errors import CheckpointError, OutputExistsError
+
+
+def _fmt(value: float | None, spec: str) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+
+
+@app.command("train")
+def train_command(
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    data: list[Path] = typer.Option(..., "--data", "-d",
+                                    help="Dataset folder (Tang 2018 DANCE_* folders), one sequence folder, or a "
+                                         "'choreo prepare' output. Repeat for several."),
+    out: Path | None = typer.Option(None, "--out", "-o",
+                                    help="Checkpoint folder (default: the user's checkpoints folder / ROBOT)."),
+    epochs: int | None = typer.Option(None, "--epochs", min=0, help="Adversarial epochs (default 300)."),
+    pretrain_epochs: int | None = typer.Option(None, "--pretrain-epochs", min=0,
+                                               help="Epochs of pre-training on L_sim alone (default 300)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
+    force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
+    seed: int = typer.Option(0, "--seed", help="Random seed (the same seed gives the same model)."),
+    threads: int | None = typer.Option(None, "--threads", min=1, help="CPU threads for torch and MuJoCo (default: all)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the training summary as JSON."),
+) -> None:
+    """Train the generator G and discriminator D for a robot (pre-training, then adversarial training)."""
+    from choreo.paths import user_checkpoints_dir
+    from choreo.robot import load_robot
+    from choreo.training.checkpoint import STATE_FILE
+    from choreo.training.data import load_many
+    from choreo.training.trainer import TrainConfig, Trainer
+
+    bot = load_robot(robot)
+    folder = out if out is not None else user_checkpoints_dir() / bot.name
+    state_file = folder / STATE_FILE
+    if resume and not state_file.is_file():
+        raise CheckpointError(f"nothing to resume: {state_file} does not exist; start a training without --resume")
+    if not resume and state_file.exists() and not force:
+        raise OutputExistsError(f"{folder} already holds a training; pass --resume to continue it or --force to start over")
+    if folder.exists() and not folder.is_dir():
+        raise OutputExistsError(f"{folder} is a file; give a folder for the checkpoints")
+    dances = load_many(list(data), bot)
+    config = TrainConfig(seed=seed)
+    if pretrain_epochs is not None:
+        config.pretrain_epochs = pretrain_epochs
+    trainer = Trainer(bot, dances, folder, config=config, resume=resume, epochs=epochs, threads=threads)
+    total = trainer.total_epochs
+    console.print(f"{bot.name}: {len(dances)} dances, {sum(d.duration_s for d in dances):.1f} s of music; "
+                  f"checkpoints in {folder}")
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    columns = [TextColumn("[bold]{task.fields[phase]}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("MSE {task.fields[mse]}  BCE {task.fields[bce]}  completion {task.fields[cr]}  "
+                          "stable {task.fields[stable]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    with Progress(*columns, console=console, transient=False) as progress:
+        task = progress.add_task("train", total=total, completed=trainer.done_epochs,
+                                 phase="pre-train" if trainer.pretrain_done < trainer.config.pretrain_epochs else "adversarial",
+                                 mse="-", bce="-", cr="-", stable=trainer.stable_epochs)
+
+        def on_epoch(rec: dict[str, Any]) -> None:
+            progress.update(task, completed=rec["epoch"],
+                            phase="pre-train" if rec["phase"] == "pretrain" else "adversarial",
+                            mse=_fmt(rec["mse"], ".4f"), bce=_fmt(rec.get("bce"), ".3f"),
+                            cr=_fmt(None if rec.get("completion_ratio") is None else 100 * rec["completion_ratio"], ".1f") + " %",
+                            stable=rec.get("stable_epochs", 0))
+
+        try:
+            summary = trainer.run(on_epoch)
+        except KeyboardInterrupt:
+            progress.stop()
+            console.print(f"[yellow]interrupted[/yellow] after epoch {trainer.done_epochs}; "
+                          f"continue with: choreo train --robot {bot.name} --data ... --out {folder} --resume")
+            raise typer.Exit(130) from None
+    result = {"robot": bot.name, "out": str(folder), "files": {
+        "model": str(folder / "model.pt"), "training_state": str(state_file),
+        "metrics": str(folder / "metrics.jsonl"), "plot": str(folder / "training.png")}, **summary}
+    if json_out:
+        emit_json(result)
+        return
+    stable = summary["dancehat_stable"]
+    console.print(
+        f"done: {summary['pretrain_epochs']} pre-training + {summary['adversarial_epochs']} adversarial epochs in "
+        f"{summary['elapsed_s']:.0f} s; {summary['stable_epochs']} stable epochs; DanceHAT model from epoch "
+        f"{summary['dancehat_epoch']} (MSE {_fmt(summary['dancehat_mse'], '.4f')}, completion "
+        f"{_fmt(None if summary['dancehat_completion_ratio'] is None else 100 * summary['dancehat_completion_ratio'], '.1f')} %"
+        f"{'' if stable else ', [red]not yet stable[/red]'})"
+    )
+    console.print(f"model: {folder / 'model.pt'}  log: {folder / 'metrics.jsonl'}  plot: {folder / 'training.png'}")
+
+
+@app.command("evaluate")
+def evaluate_command(
+    data: list[Path] = typer.Argument(..., help="Dataset folders, sequence folders or 'choreo prepare' outputs."),
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    checkpoint: Path | None = typer.Option(None, "--checkpoint", "-c",
+                                           help="model.pt or its folder (default: your trained model, else the shipped one)."),
+    threads: int | None = typer.Option(None, "--threads", min=1, help="Simulation threads (default: all cores)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the results as JSON."),
+) -> None:
+    """Table II: Direct, G-only and DanceHAT on each dance (MSE, completion ratio, beat alignment, motion ratio)."""
+    from rich.table import Table
+
+    from choreo.robot import load_robot
+    from choreo.training.checkpoint import load_model
+    from choreo.training.data import load_many
+    from choreo.training.evaluate import METHODS, default_checkpoint, evaluate
+
+    bot = load_robot(robot)
+    model = load_model(checkpoint if checkpoint is not None else default_checkpoint(bot.name), bot)
+    dances = load_many(list(data), bot)
+    result = evaluate(bot, dances, model, nthread=threads)
+    if json_out:
+        emit_json(result)
+        return
+    labels = {"direct": "Direct", "g_only": "G-only", "dancehat": "DanceHAT"}
+    table = Table("dance", "method", "MSE rad²", "completion", "beat align", "motion ratio",
+                  title=f"{bot.name}: {result['checkpoint']}")
+    rows = [(r["name"], r["methods"]) for r in result["per_dance"]] + [("average", result["methods"])]
+    for name, methods in rows:
+        for k, m in enumerate(METHODS):
+            s = methods[m]
+            table.add_row(name if k == 0 else "", labels[m], _fmt(s["mse"], ".4f"),
+                          _fmt(None if s["completion_ratio"] is None else 100 * s["completion_ratio"], ".2f") + " %",
+                          _fmt(s["beat_alignment"], ".3f"), _fmt(s["motion_ratio"], ".2f"),
+                          end_section=k == len(METHODS) - 1)
+    from rich.console import Console
+
+    Console().print(table)

@@ -1,0 +1,206 @@
+"""The dance generator G of DanceHAT: music features -> robot joint angles.
+
+G is fully convolutional (paper Sec. III-C-1): a *music encoder* (a strided "patchify"
+convolution to 25 frames/s followed by dilated residual convolutions) and a *pose decoder*
+(more dilated residual convolutions, a 1x1 head, linear upsampling back to 100 frames/s and a
+``tanh`` scaled to each joint's ``[lower, upper]``). Every output frame therefore depends on a
+bounded window of music (:attr:`Generator.context_frames` on each side), so a song of any length
+can be generated in chunks with overlap and give exactly the same angles as one pass.
+
+The network stores the feature normalisation (mean/std of the training features) and the joint
+limits as buffers, so a saved state is self-contained.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from choreo.errors import ChoreoError
+
+FEATURE_DIM = 18
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    """Shape of G. ``stride`` input frames make one internal frame (100 fps / 4 = 25 fps)."""
+
+    joints: int
+    feature_dim: int = FEATURE_DIM
+    channels: int = 64
+    stride: int = 4
+    encoder_dilations: tuple[int, ...] = (1, 2, 4, 8, 16, 32)
+    decoder_dilations: tuple[int, ...] = (1, 2, 4, 8, 16)
+    kernel: int = 3
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["encoder_dilations"] = list(self.encoder_dilations)
+        d["decoder_dilations"] = list(self.decoder_dilations)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> GeneratorConfig:
+        d = dict(d)
+        d["encoder_dilations"] = tuple(int(x) for x in d.get("encoder_dilations", cls.encoder_dilations))
+        d["decoder_dilations"] = tuple(int(x) for x in d.get("decoder_dilations", cls.decoder_dilations))
+        return cls(**d)
+
+
+class _ResidualBlock(nn.Module):
+    """``x + W2 act(W1_dilated act(x))`` on (B, C, T); keeps the length."""
+
+    def __init__(self, channels: int, kernel: int, dilation: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv1d(channels, channels, kernel, dilation=dilation, padding=dilation * (kernel - 1) // 2)
+        self.mix = nn.Conv1d(channels, channels, 1)
+        nn.init.zeros_(self.mix.bias)
+        with torch.no_grad():
+            self.mix.weight.mul_(0.5)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.mix(F.silu(self.conv(F.silu(x))))
+
+
+class Generator(nn.Module):
+    """G: ``forward(features (B, T, 18)) -> angles (B, T, J)`` in rad, inside the joint limits."""
+
+    def __init__(self, config: GeneratorConfig, lower: np.ndarray, upper: np.ndarray,
+                 feature_mean: np.ndarray | None = None, feature_std: np.ndarray | None = None,
+                 init_pose: np.ndarray | None = None) -> None:
+        super().__init__()
+        if config.kernel % 2 != 1:
+            raise ValueError("kernel must be odd")
+        self.config = config
+        J, C = config.joints, config.channels
+        lower = np.asarray(lower, dtype=np.float32)
+        upper = np.asarray(upper, dtype=np.float32)
+        if lower.shape != (J,) or upper.shape != (J,):
+            raise ValueError(f"joint limits must have shape ({J},)")
+        mean = np.zeros(config.feature_dim, np.float32) if feature_mean is None else np.asarray(feature_mean, np.float32)
+        std = np.ones(config.feature_dim, np.float32) if feature_std is None else np.asarray(feature_std, np.float32)
+        self.register_buffer("lower", torch.from_numpy(lower.copy()))
+        self.register_buffer("upper", torch.from_numpy(upper.copy()))
+        self.register_buffer("feature_mean", torch.from_numpy(mean.copy()))
+        self.register_buffer("feature_std", torch.from_numpy(np.maximum(std, 1e-6).copy()))
+        self.patchify = nn.Conv1d(config.feature_dim, C, config.stride, stride=config.stride)
+        self.encoder = nn.Sequential(*[_ResidualBlock(C, config.kernel, d) for d in config.encoder_dilations])
+        self.decoder = nn.Sequential(*[_ResidualBlock(C, config.kernel, d) for d in config.decoder_dilations])
+        self.head = nn.Conv1d(C, J, 1)
+        with torch.no_grad():
+            self.head.weight.mul_(0.1)
+            pose = (lower + upper) / 2 if init_pose is None else np.asarray(init_pose, np.float32)
+            self.head.bias.copy_(torch.from_numpy(self._pre_tanh(pose, lower, upper)))
+
+    @staticmethod
+    def _pre_tanh(pose: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        unit = np.clip(2 * (pose - lower) / (upper - lower) - 1, -0.95, 0.95)
+        return np.arctanh(unit).astype(np.float32)
+
+    @property
+    def joints(self) -> int:
+        return self.config.joints
+
+    @property
+    def context_frames(self) -> int:
+        """Input frames (100 fps) on each side that can influence an output frame (a multiple of ``stride``)."""
+        c = self.config
+        halo = (c.kernel - 1) // 2
+        internal = halo * (sum(c.encoder_dilations) + sum(c.decoder_dilations)) + 2  # +2: patch and interpolation
+        return internal * c.stride
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """Angles (B, T, J) rad for raw features (B, T, F) at 100 fps.
+
+        Frame ``t`` is computed from patches aligned to multiples of ``stride`` from the start of
+        ``features``; crop inputs at such multiples to reproduce a longer pass exactly.
+        """
+        if features.ndim != 3 or features.shape[-1] != self.config.feature_dim:
+            raise ValueError(f"features must have shape (B, T, {self.config.feature_dim}), got {tuple(features.shape)}")
+        B, T, _ = features.shape
+        s = self.config.stride
+        x = ((features - self.feature_mean) / self.feature_std).transpose(1, 2)
+        pad = (-T) % s
+        if pad:
+            x = F.pad(x, (0, pad))
+        h = self.patchify(x)
+        h = self.decoder(self.encoder(h))
+        raw = self.head(h)
+        raw = F.interpolate(raw, scale_factor=s, mode="linear", align_corners=False)[:, :, :T]
+        unit = torch.tanh(raw.transpose(1, 2))
+        return self.lower + (self.upper - self.lower) * (unit + 1) * 0.5
+
+    # --- saving -------------------------------------------------------------------------------
+    def spec(self) -> dict[str, Any]:
+        """What is needed to rebuild this network (with :meth:`state_dict`)."""
+        return {"config": self.config.to_dict()}
+
+    @classmethod
+    def from_state(cls, config: dict[str, Any], state: dict[str, torch.Tensor]) -> Generator:
+        cfg = GeneratorConfig.from_dict(config)
+        g = cls(cfg, state["lower"].numpy(), state["upper"].numpy())
+        g.load_state_dict(state)
+        g.eval()
+        return g
+
+
+def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 3000) -> np.ndarray:
+    """Angles (T, J) float64 rad for features (T, F) of a whole song, in bounded memory.
+
+    The song is cut into chunks of ``chunk_frames`` frames (rounded to the stride), each computed
+    with :attr:`Generator.context_frames` of music on both sides, so the result equals one pass.
+    """
+    features = np.asarray(features, dtype=np.float32)
+    if features.ndim != 2 or features.shape[1] != model.config.feature_dim:
+        raise ChoreoError(
+            f"music features must have shape (frames, {model.config.feature_dim}), got {features.shape}; "
+            "compute them with choreo.features"
+        )
+    if features.shape[0] < 1:
+        raise ChoreoError("the song has no feature frames; give a longer audio file")
+    if not np.all(np.isfinite(features)):
+        raise ChoreoError("the music features contain NaN or infinite values; recompute them")
+    s = model.config.stride
+    T = features.shape[0]
+    chunk = max(s, (int(chunk_frames) // s) * s)
+    ctx = model.context_frames
+    device = next(model.parameters()).device
+    out = np.empty((T, model.joints), dtype=np.float64)
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.no_grad():
+            for start in range(0, T, chunk):
+                stop = min(T, start + chunk)
+                lo = max(0, start - ctx)  # a multiple of s, since start and ctx are
+                hi = min(T, stop + ctx)
+                x = torch.from_numpy(features[lo:hi]).to(device)[None]
+                y = model(x)[0, start - lo:stop - lo]
+                out[start:stop] = y.double().cpu().numpy()
+    finally:
+        model.train(was_training)
+    return out
+
+
+def generate(checkpoint_or_model: Generator | str | Path | Any, features: np.ndarray,
+             which: str = "dancehat", chunk_frames: int = 3000) -> np.ndarray:
+    """The robot dance (T, J) rad for music ``features`` (T, 18) at 100 fps; any song length.
+
+    ``checkpoint_or_model`` is a :class:`Generator`, a checkpoint path (file or folder) or a
+    loaded :class:`choreo.training.checkpoint.ModelCheckpoint`; ``which`` picks the checkpoint's
+    ``"dancehat"`` (default) or ``"g_only"`` generator. Columns follow the robot's joint names.
+    """
+    if isinstance(checkpoint_or_model, Generator):
+        model = checkpoint_or_model
+    else:
+        from choreo.training.checkpoint import ModelCheckpoint, load_model
+
+        ckpt = checkpoint_or_model if isinstance(checkpoint_or_model, ModelCheckpoint) else load_model(Path(checkpoint_or_model))
+        model = ckpt.generator(which)
+    return generate_angles(model, features, chunk_frames=chunk_frames)

@@ -1,0 +1,150 @@
+"""Training pairs (music features, retargeted human dance) for one robot.
+
+A :class:`TrainingDance` is one song's features m_i (T, 18) and the human dance p^H_i (T, J) in
+the robot's joint space, both at 100 frames/s from the dance's first frame. They come from a
+*prepared* folder (``choreo prepare``) or from a raw dataset (Tang 2018 sequence folders), which
+is prepared into the cache (``choreo.paths.cache_dir()/prepared/ROBOT/KEY``) on first use.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from choreo.errors import ChoreoError
+from choreo.paths import cache_dir
+from choreo.trajectory import FPS
+
+BEAT_MASK_COLUMN = 16
+
+
+@dataclass(frozen=True)
+class TrainingDance:
+    """One training pair: ``features`` (T, 18) float32, ``angles`` (T, J) float64 rad, 100 fps."""
+
+    name: str
+    features: np.ndarray
+    angles: np.ndarray
+
+    @property
+    def frames(self) -> int:
+        return int(self.angles.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        return (self.frames - 1) / FPS
+
+    def beat_times(self) -> np.ndarray:
+        """Music beat times (s, dance time base) from the features' beat mask column."""
+        return np.flatnonzero(self.features[:, _beat_column()] > 0.5) / FPS
+
+    def crop(self, start_s: float, duration_s: float) -> TrainingDance:
+        """The part [start_s, start_s + duration_s) of the dance (for short tests and benches)."""
+        a = int(round(start_s * FPS))
+        b = a + int(round(duration_s * FPS))
+        return TrainingDance(f"{self.name}[{start_s:g}s+{duration_s:g}s]", self.features[a:b], self.angles[a:b])
+
+
+def _beat_column() -> int:
+    try:
+        from choreo.features import FEATURE_NAMES
+
+        return FEATURE_NAMES.index("beat_mask")
+    except (ImportError, ValueError):
+        return BEAT_MASK_COLUMN
+
+
+def make_dance(name: str, features: np.ndarray, angles: np.ndarray, dof: int) -> TrainingDance:
+    """Validate and align one pair (trims both to the shorter length)."""
+    features = np.asarray(features, dtype=np.float32)
+    angles = np.asarray(angles, dtype=np.float64)
+    if features.ndim != 2 or features.shape[1] != 18:
+        raise ChoreoError(f"dance {name}: music features must be (frames, 18), got {features.shape}; re-run 'choreo prepare'")
+    if angles.ndim != 2 or angles.shape[1] != dof:
+        raise ChoreoError(f"dance {name}: angles have {angles.shape[-1] if angles.ndim == 2 else '?'} joints, "
+                          f"the robot {dof}; prepare the data for this robot (choreo prepare --robot)")
+    n = min(features.shape[0], angles.shape[0])
+    if n < 2 * int(FPS):
+        raise ChoreoError(f"dance {name} is shorter than 2 s; give longer dances")
+    if not (np.all(np.isfinite(features[:n])) and np.all(np.isfinite(angles[:n]))):
+        raise ChoreoError(f"dance {name} contains NaN or infinite values; re-run 'choreo prepare'")
+    return TrainingDance(name, features[:n], angles[:n])
+
+
+def dances_from_samples(samples: list[Any], robot: Any) -> list[TrainingDance]:
+    """:class:`TrainingDance` objects from :class:`choreo.dataset.Sample` objects, columns in the robot's order."""
+    dances = []
+    for s in samples:
+        sample_robot = getattr(s, "robot", robot.name)
+        if sample_robot != robot.name:
+            raise ChoreoError(f"dance {s.name} was prepared for robot '{sample_robot}', not '{robot.name}'; "
+                              f"run 'choreo prepare --robot {robot.name}' or pass --robot {sample_robot}")
+        angles = np.asarray(s.angles)
+        names = tuple(getattr(s, "joint_names", robot.joint_names))
+        if names != tuple(robot.joint_names):
+            missing = [n for n in robot.joint_names if n not in names]
+            if missing:
+                raise ChoreoError(f"dance {s.name} has no column for joints {missing} of robot {robot.name}; "
+                                  "prepare the data again for this robot")
+            angles = angles[:, [names.index(n) for n in robot.joint_names]]
+        dances.append(make_dance(str(s.name), s.features, angles, robot.dof))
+    if not dances:
+        raise ChoreoError("the dataset holds no dances; give a folder of dance sequences or a prepared dataset")
+    return dances
+
+
+def _dataset_api():
+    try:
+        from choreo import dataset
+    except ImportError as exc:
+        raise ChoreoError(f"choreo.dataset is not available ({exc}); install choreo completely") from None
+    return dataset
+
+
+def is_prepared(path: Path) -> bool:
+    """True if ``path`` is a folder written by ``choreo prepare``."""
+    return bool(_dataset_api().is_prepared(Path(path)))
+
+
+def prepared_cache_dir(path: Path, robot: Any) -> Path:
+    """Where a raw dataset ``path`` is prepared for ``robot`` in the cache (keyed by path and file times)."""
+    path = Path(path).resolve()
+    h = hashlib.sha256(str(path).encode())
+    for f in sorted(path.rglob("*")):
+        if f.is_file():
+            st = f.stat()
+            h.update(f"{f.relative_to(path)}:{st.st_size}:{st.st_mtime_ns}".encode())
+    robot_toml = Path(robot.config.root) / "robot.toml"
+    if robot_toml.is_file():
+        h.update(robot_toml.read_bytes())
+    return cache_dir() / "prepared" / robot.name / h.hexdigest()[:16]
+
+
+def load_dances(path: Path, robot: Any) -> list[TrainingDance]:
+    """The training pairs in ``path``: a prepared folder, a raw dataset folder or one sequence folder."""
+    path = Path(path)
+    if not path.exists():
+        raise ChoreoError(f"{path} does not exist; give a dataset folder (e.g. Tang 2018) or a 'choreo prepare' output")
+    if not path.is_dir():
+        raise ChoreoError(f"{path} is not a folder; give a dataset folder or a prepared dataset folder")
+    dataset = _dataset_api()
+    if is_prepared(path):
+        samples = dataset.load_prepared(path)
+    else:
+        out = prepared_cache_dir(path, robot)
+        if not is_prepared(out):
+            out.parent.mkdir(parents=True, exist_ok=True)
+            dataset.prepare(path, robot, out, force=True)
+        samples = dataset.load_prepared(out)
+    return dances_from_samples(list(samples), robot)
+
+
+def load_many(paths: list[Path], robot: Any) -> list[TrainingDance]:
+    dances: list[TrainingDance] = []
+    for p in paths:
+        dances.extend(load_dances(p, robot))
+    return dances

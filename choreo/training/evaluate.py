@@ -1,0 +1,102 @@
+"""The paper's Table II for any dances: Direct, G-only and DanceHAT, played in MuJoCo.
+
+For every dance (music features m, retargeted human dance p^H):
+
+- ``direct``: p^H played as is (its MSE to p^H is 0 by definition);
+- ``g_only``: the generator pre-trained on L_sim alone (stored in the checkpoint);
+- ``dancehat``: the adversarially trained generator.
+
+Each gets the MSE to p^H (rad^2), the completion ratio t_f / T of a whole-dance simulation, the
+beat alignment score and the motion ratio (:mod:`choreo.training.metrics`). ``methods`` averages
+them over the dances (each dance counts once, whatever its length).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from choreo.errors import CheckpointError
+from choreo.generator import generate_angles
+from choreo.paths import builtin_checkpoints_dir, user_checkpoints_dir
+from choreo.robot.model import Robot
+from choreo.simulation import Simulator
+from choreo.trajectory import Trajectory
+from choreo.training import metrics
+from choreo.training.checkpoint import MODEL_FILE, ModelCheckpoint, load_model
+from choreo.training.data import TrainingDance
+
+METHODS = ("direct", "g_only", "dancehat")
+METRICS = ("mse", "completion_ratio", "beat_alignment", "motion_ratio")
+
+
+def default_checkpoint(robot_name: str) -> Path:
+    """The user's trained model for the robot if there is one, else the shipped one."""
+    for base in (user_checkpoints_dir(), builtin_checkpoints_dir()):
+        path = base / robot_name / MODEL_FILE
+        if path.is_file():
+            return path
+    raise CheckpointError(
+        f"no trained model for robot {robot_name} (looked in {user_checkpoints_dir() / robot_name} and "
+        f"{builtin_checkpoints_dir() / robot_name}); run 'choreo train --robot {robot_name}' or pass --checkpoint"
+    )
+
+
+def score(robot_angles: np.ndarray, human_angles: np.ndarray, completion_ratio: float,
+          beat_times: np.ndarray) -> dict[str, float]:
+    """The four metrics of one method on one dance."""
+    return {
+        "mse": metrics.mse(robot_angles, human_angles),
+        "completion_ratio": completion_ratio,
+        "beat_alignment": metrics.beat_alignment_score(robot_angles, beat_times),
+        "motion_ratio": metrics.motion_ratio(robot_angles, human_angles),
+    }
+
+
+def _mean(values: list[float]) -> float | None:
+    good = [v for v in values if v is not None and not math.isnan(v)]
+    return float(np.mean(good)) if good else None
+
+
+def evaluate(robot: Robot, dances: list[TrainingDance], model: ModelCheckpoint | Path | None = None,
+             nthread: int | None = None) -> dict[str, Any]:
+    """Table II for ``dances`` on ``robot``; ``model`` defaults to :func:`default_checkpoint`.
+
+    Returns ``{"robot", "checkpoint", "methods": {method: {metric: mean}}, "per_dance": [...]}``.
+    """
+    if model is None:
+        model = default_checkpoint(robot.name)
+    ckpt = model if isinstance(model, ModelCheckpoint) else load_model(Path(model), robot)
+    ckpt.check_robot(robot)
+    generators = {"g_only": ckpt.generator("g_only"), "dancehat": ckpt.generator("dancehat")}
+    dances_out: dict[str, list[np.ndarray]] = {m: [] for m in METHODS}
+    for d in dances:
+        dances_out["direct"].append(d.angles)
+        for name, g in generators.items():
+            dances_out[name].append(generate_angles(g, d.features))
+    trajs = [Trajectory.from_fps(robot.joint_names, a) for m in METHODS for a in dances_out[m]]
+    with Simulator(robot, nthread=nthread) as sim:
+        results = sim.play_many(trajs)
+    per_dance = []
+    n = len(dances)
+    for i, d in enumerate(dances):
+        beats = d.beat_times()
+        row: dict[str, Any] = {"name": d.name, "duration_s": round(d.duration_s, 3), "methods": {}}
+        for k, m in enumerate(METHODS):
+            res = results[k * n + i]
+            row["methods"][m] = {
+                **score(dances_out[m][i], d.angles, res.completion_ratio, beats),
+                "fall_time_s": res.fall_time_s,
+            }
+        per_dance.append(row)
+    methods = {m: {k: _mean([r["methods"][m][k] for r in per_dance]) for k in METRICS} for m in METHODS}
+    return {
+        "robot": robot.name,
+        "checkpoint": str(ckpt.path) if ckpt.path else None,
+        "dances": n,
+        "methods": methods,
+        "per_dance": per_dance,
+    }

@@ -1,0 +1,84 @@
+"""A replay buffer of simulated dance windows and their fall labels, for training D.
+
+Each item is a window of joint angles (W, J) (float32, rad), the number of valid frames (the
+rest is padding) and the first fallen frame (``W`` or more: it never fell), so F_t = 1(t >= fall).
+The buffer is a ring: the oldest items are replaced first. Its arrays go into the training state
+so a resumed training sees exactly the same labelled dances.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+
+class ReplayBuffer:
+    """Ring buffer of ``capacity`` windows of ``frames`` x ``joints`` angles with fall labels."""
+
+    def __init__(self, capacity: int, frames: int, joints: int) -> None:
+        self.capacity = int(capacity)
+        self.frames = int(frames)
+        self.joints = int(joints)
+        self.angles = np.zeros((self.capacity, self.frames, self.joints), dtype=np.float32)
+        self.valid = np.zeros(self.capacity, dtype=np.int64)
+        self.fall = np.zeros(self.capacity, dtype=np.int64)
+        self.size = 0
+        self.cursor = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, angles: np.ndarray, valid: np.ndarray, fall: np.ndarray) -> np.ndarray:
+        """Store windows (N, W, J); returns their slot indices (N,)."""
+        n = angles.shape[0]
+        slots = (self.cursor + np.arange(n)) % self.capacity
+        self.angles[slots] = angles
+        self.valid[slots] = valid
+        self.fall[slots] = fall
+        self.cursor = int((self.cursor + n) % self.capacity)
+        self.size = int(min(self.capacity, self.size + n))
+        return slots
+
+    def batch(self, slots: np.ndarray, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(angles (B, W, J), labels F_t (B, W), mask (B, W)) as float32 tensors."""
+        t = np.arange(self.frames)[None, :]
+        labels = (t >= self.fall[slots][:, None]).astype(np.float32)
+        mask = (t < self.valid[slots][:, None]).astype(np.float32)
+        return (torch.from_numpy(self.angles[slots]).to(device), torch.from_numpy(labels).to(device),
+                torch.from_numpy(mask).to(device))
+
+    def sample(self, rng: np.random.Generator, count: int, recent: np.ndarray | None = None) -> np.ndarray:
+        """``count`` slots: half from ``recent`` (this epoch's windows) if given, the rest uniform over the buffer."""
+        if self.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        parts = []
+        if recent is not None and len(recent):
+            k = min(len(recent), count // 2)
+            parts.append(rng.choice(recent, size=k, replace=False))
+        rest = count - sum(len(p) for p in parts)
+        parts.append(rng.integers(0, self.size, size=rest))
+        return np.concatenate(parts).astype(np.int64)
+
+    # --- state ---------------------------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        n = self.size
+        return {
+            "capacity": self.capacity, "frames": self.frames, "joints": self.joints,
+            "size": n, "cursor": self.cursor,
+            "angles": torch.from_numpy(self.angles[:n].copy()),
+            "valid": torch.from_numpy(self.valid[:n].copy()),
+            "fall": torch.from_numpy(self.fall[:n].copy()),
+        }
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> ReplayBuffer:
+        buf = cls(state["capacity"], state["frames"], state["joints"])
+        n = int(state["size"])
+        buf.angles[:n] = state["angles"].numpy()
+        buf.valid[:n] = state["valid"].numpy()
+        buf.fall[:n] = state["fall"].numpy()
+        buf.size = n
+        buf.cursor = int(state["cursor"])
+        return buf

@@ -1,0 +1,478 @@
+"""DanceHAT training with MuJoCo in the loop (paper Sec. III-B, III-C-3, IV-C).
+
+Two phases, one epoch at a time, each epoch saved so a training can be resumed exactly:
+
+1. **Pre-training** (``pretrain_epochs``): G learns L_sim alone (MSE to the human dances p^H),
+   one full-batch step over every training dance per epoch. The result is the paper's "G-only".
+2. **Adversarial training** (``epochs``). Each epoch:
+
+   a. G generates every training dance (whole songs, with gradients).
+   b. MuJoCo plays, in one multi-threaded batch that stops each rollout at its fall: every whole
+      dance (the epoch's completion ratios and "stable epoch" flag, Fig. 4-5), plus short windows
+      of G's dances (start, random and around the last falls; see :mod:`choreo.training.windows`)
+      and perturbed variants of those windows. Their F_t labels (Eq. 1-2) go into a replay buffer.
+   c. D takes ``d_steps`` steps of Eq. 10 (BCE) on batches of new and replayed windows.
+   d. G takes one step of Eq. 9 (alpha_t = 1, beta_t by Eq. 11) on the whole dances (MSE) and
+      the windows (stability term through D).
+
+The G state of the stable epoch with the lowest MSE is kept as the "dancehat" model.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from choreo.discriminator import Discriminator, DiscriminatorConfig
+from choreo.errors import CheckpointError, ChoreoError
+from choreo.generator import Generator, GeneratorConfig
+from choreo.robot.model import Robot
+from choreo.simulation import Simulator
+from choreo.trajectory import FPS, Trajectory
+from choreo.training import checkpoint as ckpt
+from choreo.training.data import TrainingDance
+from choreo.training.losses import BetaRule, discriminator_loss, similarity_loss, stability_loss
+from choreo.training.replay import ReplayBuffer
+from choreo.training.windows import build_windows, perturb, sample_windows
+
+LEG_CHAINS = ("left_leg", "right_leg")
+
+
+@dataclass
+class TrainConfig:
+    """Hyper-parameters of a training (stored in the training state; a resume keeps them)."""
+
+    seed: int = 0
+    pretrain_epochs: int = 300
+    epochs: int = 300
+    pretrain_lr: float = 3e-3
+    g_lr: float = 5e-4
+    d_lr: float = 1e-3
+    window_s: float = 4.0
+    ramp_s: float = 1.0
+    windows_per_epoch: int = 32
+    start_fraction: float = 0.25
+    hard_fraction: float = 0.35
+    perturbed_copies: int = 1
+    buffer_size: int = 768
+    d_steps: int = 3
+    d_batch: int = 64
+    grad_clip: float = 1.0
+    omega: float = 0.2
+    delta: float = 0.4
+    epsilon: float = 1e-3
+    channels: int = 64
+    d_hidden: int = 64
+    threads: int = 0  # 0: all cores
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+    @property
+    def ramp_frames(self) -> int:
+        return int(round(self.ramp_s * FPS))
+
+    @property
+    def window_frames(self) -> int:
+        return int(round(self.window_s * FPS))
+
+    def resolved_threads(self) -> int:
+        return self.threads if self.threads > 0 else max(1, os.cpu_count() or 1)
+
+
+@dataclass
+class EpochRecord:
+    """One line of the metrics log."""
+
+    phase: str
+    epoch: int
+    mse: float
+    elapsed_s: float
+    bce: float | None = None
+    stability_loss: float | None = None
+    d_loss: float | None = None
+    d_accuracy: float | None = None
+    completion_ratio: float | None = None
+    min_completion_ratio: float | None = None
+    stable: bool = False
+    stable_epochs: int = 0
+    window_fall_rate: float | None = None
+    completion: list[float] = field(default_factory=list)
+    timing: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def configure_torch(threads: int, seed: int) -> None:
+    """Fixed thread count, deterministic kernels, seeded RNGs: the same seed gives the same training."""
+    torch.set_num_threads(max(1, threads))
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.manual_seed(seed)
+
+
+def default_device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def leg_mask(robot: Robot) -> np.ndarray:
+    """(J,) True for the joints of the robot's leg chains."""
+    legs = {n for c in LEG_CHAINS for n in robot.chains.get(c, ())}
+    return np.array([n in legs for n in robot.joint_names], dtype=bool)
+
+
+def feature_normalisation(dances: list[TrainingDance]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (18,) of the training features over all frames."""
+    allf = np.concatenate([d.features for d in dances], axis=0).astype(np.float64)
+    return allf.mean(axis=0), np.maximum(allf.std(axis=0), 1e-3)
+
+
+def dataset_signature(dances: list[TrainingDance]) -> list[list[Any]]:
+    return [[d.name, d.frames] for d in dances]
+
+
+class Trainer:
+    """Trains G and D for one robot on a list of dances; writes checkpoints to ``out_dir``."""
+
+    def __init__(self, robot: Robot, dances: list[TrainingDance], out_dir: Path, config: TrainConfig | None = None,
+                 device: torch.device | str | None = None, resume: bool = False, epochs: int | None = None,
+                 threads: int | None = None) -> None:
+        """A new training with ``config``, or with ``resume`` the one saved in ``out_dir`` (its own
+        config; ``epochs`` and ``threads`` may override the number of adversarial epochs and the threads)."""
+        if not dances:
+            raise ChoreoError("no training dances; give a dataset with at least one dance")
+        self.robot = robot
+        self.dances = dances
+        self.out_dir = Path(out_dir)
+        self.device = torch.device(device) if device is not None else default_device()
+        state = ckpt.load_training_state(self.out_dir, robot) if resume else None
+        if state is not None:
+            if state["dataset"] != dataset_signature(dances):
+                raise CheckpointError(
+                    f"the training in {self.out_dir} used other dances ({len(state['dataset'])}); "
+                    "resume with the same --data or start a new training with --force"
+                )
+            self.config = TrainConfig.from_dict(state["config"])
+        else:
+            self.config = copy.deepcopy(config) if config is not None else TrainConfig()
+        if epochs is not None:
+            self.config.epochs = int(epochs)
+        if threads is not None:
+            self.config.threads = int(threads)
+        cfg = self.config
+        configure_torch(cfg.resolved_threads(), cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.beta = BetaRule(cfg.omega, cfg.delta, cfg.epsilon)
+        J = robot.dof
+        self.stand = robot.stand_pose.astype(np.float64)
+        mean, std = feature_normalisation(dances)
+        self.G = Generator(GeneratorConfig(joints=J, channels=cfg.channels), robot.lower, robot.upper,
+                           mean, std, init_pose=self.stand).to(self.device)
+        self.D = Discriminator(DiscriminatorConfig(joints=J, hidden=cfg.d_hidden), robot.lower, robot.upper,
+                               robot.velocity_limit).to(self.device)
+        self.opt_pre = torch.optim.Adam(self.G.parameters(), lr=cfg.pretrain_lr)
+        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=cfg.g_lr)
+        self.opt_d = torch.optim.Adam(self.D.parameters(), lr=cfg.d_lr)
+        self.buffer = ReplayBuffer(cfg.buffer_size, cfg.ramp_frames + cfg.window_frames, J)
+        self.features = [torch.from_numpy(d.features).to(self.device)[None] for d in dances]
+        self.targets = [torch.from_numpy(d.angles.astype(np.float32)).to(self.device) for d in dances]
+        self.stand_t = torch.from_numpy(self.stand.astype(np.float32)).to(self.device)
+        self.legs = leg_mask(robot)
+        self.history: list[dict[str, Any]] = []
+        self.pretrain_done = 0
+        self.adversarial_done = 0
+        self.stable_epochs = 0
+        self.last_falls: list[int | None] = [None] * len(dances)
+        self.g_only_state: dict[str, torch.Tensor] | None = None
+        self.best_state: dict[str, torch.Tensor] | None = None
+        self.best_key: tuple[float, float] | None = None
+        self.best_epoch: int | None = None
+        self.elapsed_s = 0.0
+        self._sim: Simulator | None = None
+        if state is not None:
+            self._restore(state)
+
+    # --- the loop ------------------------------------------------------------------------------
+    @property
+    def simulator(self) -> Simulator:
+        if self._sim is None:
+            self._sim = Simulator(self.robot, nthread=self.config.resolved_threads())
+        return self._sim
+
+    def close(self) -> None:
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
+
+    @property
+    def total_epochs(self) -> int:
+        return self.config.pretrain_epochs + self.config.epochs
+
+    @property
+    def done_epochs(self) -> int:
+        return self.pretrain_done + self.adversarial_done
+
+    def run(self, callback: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+        """Train to ``pretrain_epochs`` + ``epochs``, saving after every epoch; returns the summary."""
+        try:
+            while self.done_epochs < self.total_epochs:
+                start = time.perf_counter()
+                if self.pretrain_done < self.config.pretrain_epochs:
+                    record = self.pretrain_epoch()
+                else:
+                    record = self.adversarial_epoch()
+                self.elapsed_s += time.perf_counter() - start
+                record["elapsed_s"] = round(self.elapsed_s, 3)
+                self.history.append(record)
+                t_save = time.perf_counter()
+                self.save()
+                record.setdefault("timing", {})["save"] = round(time.perf_counter() - t_save, 4)
+                if callback is not None:
+                    callback(record)
+        finally:
+            self.close()
+        return self.summary()
+
+    def generate_all(self) -> list[torch.Tensor]:
+        """G's dance (T_i, J) for every training dance, differentiable."""
+        return [self.G(f)[0] for f in self.features]
+
+    def pretrain_epoch(self) -> dict[str, Any]:
+        self.G.train()
+        outs = self.generate_all()
+        loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.targets)]).mean()
+        self.opt_pre.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.G.parameters(), self.config.grad_clip)
+        self.opt_pre.step()
+        self.pretrain_done += 1
+        if self.pretrain_done == self.config.pretrain_epochs:
+            self.g_only_state = ckpt.state_to_cpu(self.G.state_dict())
+        return EpochRecord("pretrain", self.done_epochs, float(loss.detach()), 0.0).to_dict()
+
+    def adversarial_epoch(self) -> dict[str, Any]:
+        cfg = self.config
+        if self.g_only_state is None:
+            self.g_only_state = ckpt.state_to_cpu(self.G.state_dict())
+        self.G.train()
+        self.D.train()
+        clock = _Clock()
+        outs = self.generate_all()
+        sim_loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.targets)]).mean()
+        frames = [d.frames for d in self.dances]
+        windows = sample_windows(self.rng, frames, cfg.windows_per_epoch, cfg.ramp_frames, cfg.window_frames,
+                                 cfg.start_fraction, cfg.hard_fraction, self.last_falls)
+        win, valid = build_windows(outs, windows, self.stand_t, cfg.ramp_frames, cfg.window_frames)
+        win_np = win.detach().cpu().numpy().astype(np.float64)
+        variants = perturb(self.rng, win_np, self.stand, self.robot.lower, self.robot.upper, self.legs,
+                           copies=cfg.perturbed_copies)
+        var_valid = np.tile(valid, cfg.perturbed_copies)
+        full_np = [o.detach().cpu().numpy().astype(np.float64) for o in outs]
+        clock.lap("generate")
+
+        # MuJoCo: whole dances + windows + variants, one batch
+        names = self.robot.joint_names
+        trajs = [Trajectory.from_fps(names, a) for a in full_np]
+        trajs += [Trajectory.from_fps(names, w[:n]) for w, n in zip(win_np, valid)]
+        trajs += [Trajectory.from_fps(names, w[:n]) for w, n in zip(variants, var_valid)]
+        results = self.simulator.play_many(trajs)
+        clock.lap("simulate")
+        full_res = results[:len(full_np)]
+        win_res = results[len(full_np):]
+        completion = [r.completion_ratio for r in full_res]
+        self.last_falls = [None if not r.fell else int(np.argmax(r.fallen)) for r in full_res]
+        stable = all(not r.fell for r in full_res)
+        falls = np.array([int(np.argmax(r.fallen)) if r.fell else self.buffer.frames for r in win_res], dtype=np.int64)
+        all_windows = np.concatenate([win_np, variants], axis=0).astype(np.float32)
+        slots = self.buffer.add(all_windows, np.concatenate([valid, var_valid]), falls)
+
+        # D accuracy on the new windows before it learns them (does it generalise?)
+        d_acc = self._window_accuracy(slots)
+        d_loss = self._train_discriminator(slots)
+        clock.lap("discriminator")
+
+        # G: Eq. 9
+        logits = self.D.logits(win)
+        prob = torch.sigmoid(logits)
+        mask = torch.from_numpy((np.arange(win.shape[1])[None, :] < valid[:, None]).astype(np.float32)).to(self.device)
+        stab = stability_loss(prob, mask, beta=self.beta, logits=logits)
+        with torch.no_grad():
+            bce = stability_loss(prob, mask, beta=torch.ones_like(prob), logits=logits)
+        mse_value = float(sim_loss.detach())
+        if stable:
+            self.stable_epochs += 1
+        key = (0.0 if stable else 1.0, -float(np.mean(completion)), mse_value)
+        if self.best_key is None or key < self.best_key:
+            # stable first, then the highest completion ratio, then the lowest MSE; the state that made this dance
+            self.best_key = key
+            self.best_state = ckpt.state_to_cpu(self.G.state_dict())
+            self.best_epoch = self.done_epochs + 1
+        total = sim_loss + stab
+        self.opt_g.zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(self.G.parameters(), cfg.grad_clip)
+        self.opt_g.step()
+        self.opt_d.zero_grad(set_to_none=True)  # D's grads from G's step are discarded
+        clock.lap("generator_step")
+        self.adversarial_done += 1
+        rec = EpochRecord(
+            "adversarial", self.done_epochs, mse_value, 0.0, bce=float(bce), stability_loss=float(stab.detach()),
+            d_loss=d_loss, d_accuracy=d_acc, completion_ratio=float(np.mean(completion)),
+            min_completion_ratio=float(np.min(completion)), stable=stable, stable_epochs=self.stable_epochs,
+            window_fall_rate=float(np.mean(falls < self.buffer.frames)),
+            completion=[round(c, 5) for c in completion], timing=clock.laps,
+        )
+        return rec.to_dict()
+
+    def _window_accuracy(self, slots: np.ndarray) -> float:
+        """Per-frame accuracy of D (threshold 0.5) on buffer slots."""
+        self.D.eval()
+        with torch.no_grad():
+            x, y, m = self.buffer.batch(slots, self.device)
+            pred = (self.D.logits(x) > 0).float()
+            acc = float(((pred == y).float() * m).sum() / m.sum().clamp_min(1))
+        self.D.train()
+        return acc
+
+    def _train_discriminator(self, recent: np.ndarray) -> float:
+        losses = []
+        for _ in range(self.config.d_steps):
+            slots = self.buffer.sample(self.rng, self.config.d_batch, recent=recent)
+            x, y, m = self.buffer.batch(slots, self.device)
+            loss = discriminator_loss(self.D.logits(x), y, m)
+            self.opt_d.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.D.parameters(), self.config.grad_clip)
+            self.opt_d.step()
+            losses.append(float(loss.detach()))
+        return float(np.mean(losses)) if losses else math.nan
+
+    # --- saving --------------------------------------------------------------------------------
+    def model_checkpoint(self) -> ckpt.ModelCheckpoint:
+        latest = ckpt.state_to_cpu(self.G.state_dict())
+        gens = {"latest": latest, "g_only": self.g_only_state or latest, "dancehat": self.best_state or latest}
+        return ckpt.ModelCheckpoint(
+            robot=self.robot.name, joint_names=tuple(self.robot.joint_names),
+            lower=self.robot.lower, upper=self.robot.upper, stand_pose=self.stand,
+            velocity_limit=self.robot.velocity_limit,
+            feature_mean=self.G.feature_mean.cpu().numpy(), feature_std=self.G.feature_std.cpu().numpy(),
+            generator_config=self.G.config.to_dict(), generators=gens,
+            discriminator_config=self.D.config.to_dict(), discriminator_state=ckpt.state_to_cpu(self.D.state_dict()),
+            summary=self.summary(),
+        )
+
+    def training_state(self) -> dict[str, Any]:
+        return {
+            "format": ckpt.FORMAT, "kind": "training state", "version": ckpt.VERSION,
+            "robot": self.robot.name, "joint_names": list(self.robot.joint_names),
+            "config": self.config.to_dict(), "dataset": dataset_signature(self.dances),
+            "generator": ckpt.state_to_cpu(self.G.state_dict()),
+            "discriminator": ckpt.state_to_cpu(self.D.state_dict()),
+            "opt_pre": _opt_state_cpu(self.opt_pre), "opt_g": _opt_state_cpu(self.opt_g),
+            "opt_d": _opt_state_cpu(self.opt_d),
+            "numpy_rng": ckpt.rng_state(self.rng), "torch_rng": torch.get_rng_state(),
+            "buffer": self.buffer.state(),
+            "history": self.history, "pretrain_done": self.pretrain_done,
+            "adversarial_done": self.adversarial_done, "stable_epochs": self.stable_epochs,
+            "last_falls": [-1 if f is None else int(f) for f in self.last_falls],
+            "g_only": self.g_only_state, "best": self.best_state,
+            "best_key": None if self.best_key is None else list(self.best_key), "best_epoch": self.best_epoch,
+            "elapsed_s": self.elapsed_s,
+        }
+
+    def _restore(self, s: dict[str, Any]) -> None:
+        self.G.load_state_dict(s["generator"])
+        self.D.load_state_dict(s["discriminator"])
+        self.opt_pre.load_state_dict(s["opt_pre"])
+        self.opt_g.load_state_dict(s["opt_g"])
+        self.opt_d.load_state_dict(s["opt_d"])
+        self.rng = ckpt.restore_rng(s["numpy_rng"])
+        torch.set_rng_state(s["torch_rng"])
+        self.buffer = ReplayBuffer.from_state(s["buffer"])
+        self.history = list(s["history"])
+        self.pretrain_done = int(s["pretrain_done"])
+        self.adversarial_done = int(s["adversarial_done"])
+        self.stable_epochs = int(s["stable_epochs"])
+        self.last_falls = [None if f < 0 else int(f) for f in s["last_falls"]]
+        self.g_only_state = s["g_only"]
+        self.best_state = s["best"]
+        self.best_key = None if s["best_key"] is None else tuple(s["best_key"])
+        self.best_epoch = s["best_epoch"]
+        self.elapsed_s = float(s["elapsed_s"])
+
+    def save(self) -> None:
+        """Write ``train_state.pt``, ``model.pt``, the metrics log and the plot (each atomically)."""
+        from choreo.training.report import write_metrics_log, write_plot
+
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        ckpt.save_torch_atomic(self.out_dir / ckpt.STATE_FILE, self.training_state())
+        self.model_checkpoint().save(self.out_dir / ckpt.MODEL_FILE)
+        write_metrics_log(self.out_dir / "metrics.jsonl", self.history)
+        last = self.history[-1] if self.history else None
+        if last is None or last["epoch"] % 10 == 0 or self.done_epochs >= self.total_epochs:
+            write_plot(self.out_dir / "training.png", self.history, title=f"DanceHAT training, {self.robot.name}")
+
+    def summary(self) -> dict[str, Any]:
+        adv = [h for h in self.history if h["phase"] == "adversarial"]
+        pre = [h for h in self.history if h["phase"] == "pretrain"]
+        first_stable = next((h for h in adv if h["stable"]), None)
+        best = next((h for h in adv if h["epoch"] == self.best_epoch), None)
+        return {
+            "robot": self.robot.name, "dances": [d.name for d in self.dances],
+            "pretrain_epochs": self.pretrain_done, "adversarial_epochs": self.adversarial_done,
+            "stable_epochs": self.stable_epochs,
+            "g_only_mse": pre[-1]["mse"] if pre else None,
+            "dancehat_epoch": self.best_epoch,
+            "dancehat_mse": best["mse"] if best else None,
+            "dancehat_completion_ratio": best["completion_ratio"] if best else None,
+            "dancehat_stable": bool(best["stable"]) if best else False,
+            "first_stable_epoch": first_stable["epoch"] if first_stable else None,
+            "first_stable_elapsed_s": first_stable["elapsed_s"] if first_stable else None,
+            "elapsed_s": round(self.elapsed_s, 3),
+            "config": self.config.to_dict(),
+        }
+
+
+class _Clock:
+    """Wall-clock seconds spent in each stage of an epoch (for the log and the benchmark)."""
+
+    def __init__(self) -> None:
+        self.laps: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.laps[name] = round(self.laps.get(name, 0.0) + now - self._last, 4)
+        self._last = now
+
+
+def _opt_state_cpu(opt: torch.optim.Optimizer) -> dict[str, Any]:
+    state = copy.deepcopy(opt.state_dict())
+    for s in state["state"].values():
+        for k, v in list(s.items()):
+            if isinstance(v, torch.Tensor):
+                s[k] = v.detach().cpu()
+    return state
+
+
+def train(robot: Robot, dances: list[TrainingDance], out_dir: Path, config: TrainConfig | None = None,
+          resume: bool = False, callback: Callable[[dict[str, Any]], None] | None = None,
+          device: torch.device | str | None = None) -> dict[str, Any]:
+    """Train DanceHAT for ``robot`` on ``dances``; checkpoints in ``out_dir``. Returns the summary."""
+    trainer = Trainer(robot, dances, out_dir, config=config, device=device, resume=resume)
+    return trainer.run(callback)

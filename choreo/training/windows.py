@@ -1,0 +1,108 @@
+"""Short simulated windows of the generated dances: dense, cheap fall labels for D.
+
+A window is ``ramp + length`` frames cut from G's output for one dance:
+
+- a *start* window begins at the dance's first frame with no ramp, exactly like the full-dance
+  simulation (the robot is placed in the first pose on the floor), so its labels are exact;
+- a *mid* window begins at frame ``t0 > 0``: the robot is placed in the stand pose and a
+  smooth-step ramp of ``ramp`` frames moves it to G's pose at ``t0`` before the dance goes on.
+  It starts from a physically consistent state (standing still) rather than from the state the
+  full dance would have reached at ``t0``;
+- a *hard* window is a mid (or start) window placed so that a fall seen in the last full-dance
+  simulation lies inside it.
+
+:func:`perturb` adds variants of each window scaled toward (or away from) the stand pose, legs
+and the rest of the body separately, so D sees both classes near its decision boundary.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass(frozen=True)
+class Window:
+    """Where a window comes from: dance index, first dance frame, and whether it starts with a ramp."""
+
+    dance: int
+    start: int
+    ramp: bool
+
+
+def smoothstep_weights(frames: int) -> np.ndarray:
+    """Ramp weights (frames,) rising smoothly from 0 (stand pose) toward 1 (the dance)."""
+    w = np.arange(frames, dtype=np.float64) / max(1, frames)
+    return w * w * (3 - 2 * w)
+
+
+def sample_windows(rng: np.random.Generator, dance_frames: list[int], count: int, ramp: int, length: int,
+                   start_fraction: float, hard_fraction: float, falls: list[int | None]) -> list[Window]:
+    """``count`` windows over the dances (frames each), a share of them at starts and around ``falls``.
+
+    ``falls[i]`` is the first fallen frame of dance ``i`` in the last full-dance simulation (None: it stood).
+    """
+    fallen = [i for i, f in enumerate(falls) if f is not None]
+    out: list[Window] = []
+    for _ in range(count):
+        u = rng.random()
+        i = int(rng.integers(len(dance_frames)))
+        if u < hard_fraction and fallen:
+            i = int(fallen[rng.integers(len(fallen))])
+            t0 = int(falls[i]) - int(rng.uniform(0.3, 0.9) * length)  # type: ignore[arg-type]
+        elif hard_fraction <= u < hard_fraction + start_fraction:
+            t0 = 0
+        else:
+            t0 = int(rng.integers(0, max(1, dance_frames[i] - length)))
+        t0 = min(t0, max(0, dance_frames[i] - length))
+        out.append(Window(i, t0, True) if t0 >= ramp else Window(i, 0, False))
+    return out
+
+
+def build_windows(outputs: list[torch.Tensor], windows: list[Window], stand: torch.Tensor, ramp: int,
+                  length: int) -> tuple[torch.Tensor, np.ndarray]:
+    """Window angles (N, ramp + length, J) (differentiable in ``outputs``) and valid frame counts (N,).
+
+    ``outputs[i]`` (T_i, J) is G's dance for dance ``i``. Short windows are padded with their last frame.
+    """
+    total = ramp + length
+    w = torch.as_tensor(smoothstep_weights(ramp), dtype=stand.dtype, device=stand.device)[:, None]
+    rows, valid = [], []
+    for win in windows:
+        dance = outputs[win.dance]
+        if win.ramp:
+            first = dance[win.start:win.start + 1]
+            lead = stand[None, :] * (1 - w) + first * w
+            body = dance[win.start:win.start + length]
+            seq = torch.cat([lead, body], dim=0)
+        else:
+            seq = dance[:total]
+        n = seq.shape[0]
+        if n < total:
+            seq = torch.cat([seq, seq[-1:].expand(total - n, -1)], dim=0)
+        rows.append(seq)
+        valid.append(n)
+    return torch.stack(rows), np.asarray(valid, dtype=np.int64)
+
+
+def perturb(rng: np.random.Generator, windows: np.ndarray, stand: np.ndarray, lower: np.ndarray,
+            upper: np.ndarray, leg_mask: np.ndarray, copies: int = 1,
+            leg_scale: tuple[float, float] = (0.0, 1.3), body_scale: tuple[float, float] = (0.3, 1.5)) -> np.ndarray:
+    """Variants (N * copies, W, J) of windows (N, W, J): ``stand + s (p - stand)``, clipped to the limits.
+
+    Half the variants scale all leg joints (``leg_mask`` (J,) bool) by one factor and the rest of the
+    body by another; the other half scale every leg joint by its own factor, so D also learns which
+    leg joints matter.
+    """
+    n, _, J = windows.shape
+    out = []
+    for _ in range(copies):
+        s_leg = rng.uniform(*leg_scale, size=(n, 1, 1))
+        per_joint = rng.uniform(*leg_scale, size=(n, 1, J))
+        s_leg = np.where(rng.random((n, 1, 1)) < 0.5, s_leg, per_joint)
+        s_body = rng.uniform(*body_scale, size=(n, 1, 1))
+        scale = np.where(leg_mask[None, None, :], s_leg, s_body)
+        out.append(np.clip(stand + scale * (windows - stand), lower, upper))
+    return np.concatenate(out, axis=0) if out else np.zeros((0,) + windows.shape[1:])
