@@ -9,6 +9,7 @@ import click
 from choreo.cli import robots as _robots  # noqa: F401  (registers commands)
 from choreo.cli import features as _features  # noqa: F401
 from choreo.cli import preview as _preview  # noqa: F401
+from choreo.cli import add_robot as _add_robot  # noqa: F401
 from choreo.cli.app import app, state
 from choreo.errors import ChoreoError
 

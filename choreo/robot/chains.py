@@ -1,0 +1,323 @@
+"""Finding a humanoid's limbs from its kinematic tree, and mapping them to the human skeleton.
+
+Everything is measured in the zero pose with the root upright at the origin, in the root frame
+(ROS convention: x forward, y left, z up).
+
+- **Legs**: the two lowest leaves of the tree (lowest geometry), one on each side (sign of y), clearly
+  below the root. Their chains run from below their common ancestor down to the leaf. No such pair
+  -> :class:`~choreo.errors.RobotImportError` (choreo's robots dance standing on two legs).
+- **Feet**: on each leg, the body holding the lowest geometry (normally the last one).
+- **Arms**: on each side, the upper-body leaf farthest down the tree (most joints); the arm runs from
+  below the common ancestor of both arms to the common ancestor of its own leaves (a gripper's
+  fingers do not end the arm). **Head**: the highest upper-body leaf near y = 0.
+- **Spine**: the joints between the legs' and the arms' common ancestors, if any.
+- Left/right come from the sign of y. Names (``l_``, ``left``, ``LShoulder``) only break ties, and a
+  disagreement between names and geometry is reported.
+
+Mapping to the human segments (``[mapping]`` of robot.toml): along a leg the two longest joint-to-joint
+gaps are the thigh and the shin; along an arm the longest gap is the upper arm, and the forearm runs
+from the elbow to the next joint at least half an upper arm away (a wrist) or else to the hand's end.
+Sites are added for the ends that are not joints: ``choreo_pelvis`` (between the hips), ``choreo_neck``
+(the head's first joint, or between the shoulders), ``choreo_head_top``, ``choreo_{left,right}_hand``
+and ``choreo_{left,right}_toe``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from choreo.errors import RobotImportError
+from choreo.robot.body_geometry import body_points, to_body_frame
+from choreo.robot.import_log import ImportLog, name_list
+from choreo.robot.kinematics import KinematicTree
+
+def side_hint(name: str) -> int:
+    """+1 if a name reads "left" (``l_hip``, ``LeftArm``, ``LShoulder``), -1 if "right", 0 if neither."""
+    left = bool(re.search(r"left", name, re.IGNORECASE)) or bool(_left_token(name))
+    right = bool(re.search(r"right", name, re.IGNORECASE)) or bool(_right_token(name))
+    return int(left) - int(right)
+
+
+def _left_token(name: str) -> bool:
+    return bool(re.search(r"(^|[_\-. /])l([_\-. /]|$)", name, re.IGNORECASE) or re.match(r"^L[A-Z]", name))
+
+
+def _right_token(name: str) -> bool:
+    return bool(re.search(r"(^|[_\-. /])r([_\-. /]|$)", name, re.IGNORECASE) or re.match(r"^R[A-Z]", name))
+
+
+@dataclass(frozen=True)
+class SiteSpec:
+    """A site to add to the MJCF: ``name`` on ``body`` at ``pos`` (3,) in the body frame (m)."""
+
+    name: str
+    body: str
+    pos: np.ndarray
+
+
+@dataclass
+class BodyPlan:
+    """The limbs of a humanoid and how they map to the human skeleton."""
+
+    chains: dict[str, list[str]]
+    left_foot: str
+    right_foot: str
+    ignore_contact: list[str] = field(default_factory=list)
+    mapping: dict[str, tuple[str, str]] = field(default_factory=dict)
+    sites: list[SiteSpec] = field(default_factory=list)
+    unassigned: list[str] = field(default_factory=list)
+    leg_length_m: float = 0.0
+
+
+class LimbFinder:
+    """Finds the limbs of one robot (see the module docstring)."""
+
+    def __init__(self, tree: KinematicTree, mj_model: mujoco.MjModel, coupled: set[str], log: ImportLog) -> None:
+        self.tree = tree
+        self.m = mj_model
+        self.coupled = set(coupled)
+        self.log = log
+        d = mujoco.MjData(mj_model)
+        d.qpos[:] = 0.0
+        free = [j for j in range(mj_model.njnt) if mj_model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+        if not free:
+            raise RobotImportError("the converted model has no free root joint")
+        d.qpos[mj_model.jnt_qposadr[free[0]] + 3] = 1.0
+        mujoco.mj_kinematics(mj_model, d)
+        self.d = d
+        self.p = tree.joint_positions(tree.q_from({}))  # node origins (njoints, 3)
+        self._bodies = {i: [mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, b) for b in tree.node_bodies[i]]
+                        for i in range(tree.model.njoints)}
+        everything = body_points(mj_model, d, set(range(1, mj_model.nbody)))
+        if everything.size == 0:
+            raise RobotImportError("the robot has no geometry at all; it needs collision shapes to stand on")
+        self.low, self.high = everything[:, 2].min(), everything[:, 2].max()
+        self.height = float(self.high - self.low)
+
+    # --- geometry of nodes -------------------------------------------------------------------
+    def points(self, nodes: list[int], collision_only: bool = False) -> np.ndarray:
+        bodies = {b for n in nodes for b in self._bodies[n]}
+        return body_points(self.m, self.d, bodies, collision_only)
+
+    def lowest(self, node: int) -> float:
+        pts = self.points([node], collision_only=True)
+        if pts.size == 0:
+            pts = self.points([node])
+        return float(pts[:, 2].min()) if pts.size else float(self.p[node][2])
+
+    def centre(self, nodes: list[int]) -> np.ndarray:
+        pts = self.points(nodes)
+        return pts.mean(axis=0) if pts.size else self.p[nodes[-1]].copy()
+
+    def independent(self, nodes: list[int]) -> list[str]:
+        return [j for j in self.tree.joints_of(nodes) if j not in self.coupled]
+
+    def _side(self, node: int, y: float, tie: float) -> int:
+        names = [self.tree.node_body[n] for n in self.tree.path(node)] + self.tree.joints_of(self.tree.path(node))
+        hint = int(np.sign(sum(side_hint(n) for n in names)))
+        if abs(y) <= tie:
+            return hint
+        side = 1 if y > 0 else -1
+        if hint and hint != side:
+            self.log.warn(f"{self.tree.node_body[node]} is on the {'left' if side > 0 else 'right'} (y = {y:+.3f} m) "
+                          f"but its names say {'left' if hint > 0 else 'right'}; using the geometry (ROS: y is left)")
+        return side
+
+    # --- limbs -------------------------------------------------------------------------------
+    def find(self) -> BodyPlan:
+        tree = self.tree
+        leaves = tree.leaves()
+        if not leaves:
+            raise RobotImportError("the robot has no movable joints below its root; nothing to dance with")
+        legs = self._legs(leaves)
+        left_leaf, right_leaf = legs
+        hip_node = tree.lca(left_leaf, right_leaf)
+        leg_paths = {s: [n for n in tree.path(leaf) if n not in tree.path(hip_node) and n != hip_node]
+                     for s, leaf in (("left", left_leaf), ("right", right_leaf))}
+        leg_nodes = {n for path in leg_paths.values() for n in tree.subtree(path[0])}
+        feet = {s: self._foot(path) for s, path in leg_paths.items()}
+        upper = [n for n in tree.nodes if n not in leg_nodes]
+        upper_leaves = [n for n in leaves if n in upper]
+        half_sep = 0.5 * abs(self.centre([feet["left"]])[1] - self.centre([feet["right"]])[1])
+        tie = 0.3 * half_sep
+
+        arms = self._arms(upper_leaves, tie)
+        arm_top = tree.lca(*arms.values()) if len(arms) == 2 else None
+        arm_paths = {}
+        for side, leaf in arms.items():
+            branch = next(n for n in tree.path(leaf) if arm_top is None or n not in tree.path(arm_top) and n != arm_top)
+            ends = [n for n in tree.subtree(branch) if not tree.children(n)]
+            hand = ends[0]
+            for e in ends[1:]:
+                hand = tree.lca(hand, e)
+            arm_paths[side] = [n for n in tree.path(hand) if n in tree.subtree(branch)]
+        arm_nodes = {n for path in arm_paths.values() for n in tree.subtree(path[0])} if arm_paths else set()
+
+        head_path: list[int] = []
+        centre = [n for n in upper_leaves if n not in arm_nodes and abs(self.centre([n])[1]) <= max(tie, 0.01)]
+        if centre:
+            head_leaf = max(centre, key=lambda n: self.points([n])[:, 2].max() if self.points([n]).size else self.p[n][2])
+            anchor = tree.lca(head_leaf, arm_top) if arm_top is not None else tree.lca(head_leaf, hip_node)
+            branch = next(n for n in tree.path(head_leaf) if n not in tree.path(anchor) and n != anchor)
+            ends = [n for n in tree.subtree(branch) if not tree.children(n)]
+            top = ends[0]
+            for e in ends[1:]:
+                top = tree.lca(top, e)
+            head_path = [n for n in tree.path(top) if n in tree.subtree(branch)]
+        torso_top = arm_top if arm_top is not None else (tree.parent(head_path[0]) if head_path else hip_node)
+        spine_nodes = sorted(set(tree.path(hip_node)) ^ set(tree.path(torso_top)), key=lambda n: len(tree.path(n)))
+
+        chains: dict[str, list[str]] = {}
+        for name, nodes in (("head", head_path), ("spine", spine_nodes),
+                            ("left_arm", arm_paths.get("left", [])), ("right_arm", arm_paths.get("right", [])),
+                            ("left_leg", leg_paths["left"]), ("right_leg", leg_paths["right"])):
+            joints = self.independent(nodes)
+            if joints:
+                chains[name] = joints
+        if "left_leg" not in chains or "right_leg" not in chains:
+            raise RobotImportError("the legs found have no independent joints; a robot needs movable legs to dance")
+        assigned = {j for js in chains.values() for j in js}
+        unassigned = [j for n in tree.nodes for j in tree.node_joints[n] if j not in assigned and j not in self.coupled]
+        plan = BodyPlan(chains=chains, left_foot=tree.node_body[feet["left"]], right_foot=tree.node_body[feet["right"]],
+                        unassigned=unassigned)
+        plan.leg_length_m = float(self.p[leg_paths["left"][0]][2] - self.lowest(feet["left"]))
+        self._map(plan, leg_paths, feet, arm_paths, head_path, hip_node, torso_top)
+        self._report(plan, arms)
+        return plan
+
+    def _legs(self, leaves: list[int]) -> tuple[int, int]:
+        tree = self.tree
+        root_z = float(self.p[1][2])
+        lows = sorted(leaves, key=self.lowest)
+        first = lows[0]
+        candidates = [n for n in lows[1:] if abs(self.lowest(n) - self.lowest(first)) < 0.1 * self.height]
+        below = root_z - self.lowest(first) > 0.2 * self.height and self.lowest(first) - self.low < 0.1 * self.height
+        pair = None
+        for other in candidates:
+            y1, y2 = self.centre([first])[1], self.centre([other])[1]
+            if y1 * y2 < 0 or side_hint(tree.node_body[first]) * side_hint(tree.node_body[other]) < 0:
+                pair = (first, other)
+                break
+        if not below or pair is None:
+            raise RobotImportError(
+                "found no legs: a humanoid needs two limbs, left and right, reaching the ground well below its root "
+                "(an arm or a single-legged robot cannot dance here); give the chains with --mapping if the detection is wrong")
+        a, b = pair
+        ya, yb = self.centre([a])[1], self.centre([b])[1]
+        side_a = self._side(a, ya, 1e-3)
+        return (a, b) if side_a >= 0 and (side_a > 0 or ya >= yb) else (b, a)
+
+    def _foot(self, path: list[int]) -> int:
+        """The node of a leg whose own geometry is the leg's lowest."""
+        return min(reversed(path), key=lambda n: (round(self.lowest(n), 4), -path.index(n)))
+
+    def _arms(self, upper_leaves: list[int], tie: float) -> dict[str, int]:
+        tree = self.tree
+        sides: dict[str, list[int]] = {"left": [], "right": []}
+        for n in upper_leaves:
+            s = self._side(n, float(self.centre([n])[1]), tie) if abs(self.centre([n])[1]) > tie else 0
+            if s > 0:
+                sides["left"].append(n)
+            elif s < 0:
+                sides["right"].append(n)
+        out = {}
+        for side, nodes in sides.items():
+            if nodes:
+                out[side] = max(nodes, key=lambda n: (len(tree.path(n)), abs(self.centre([n])[1])))
+        if len(out) == 1:
+            self.log.warn(f"found only a {next(iter(out))} arm; no arms are mapped")
+            return {}
+        return out
+
+    # --- mapping -----------------------------------------------------------------------------
+    def _site(self, plan: BodyPlan, name: str, node_or_body: int | str, world: np.ndarray) -> str:
+        body = node_or_body if isinstance(node_or_body, str) else self.tree.node_body[node_or_body]
+        bid = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_BODY, body)
+        plan.sites.append(SiteSpec(name, body, to_body_frame(self.d, bid, world)))
+        return name
+
+    def _gaps(self, path: list[int]) -> np.ndarray:
+        pts = self.p[path]
+        return np.linalg.norm(np.diff(pts, axis=0), axis=1)
+
+    def _map(self, plan: BodyPlan, legs, feet, arms, head, hip_node: int, torso_top: int) -> None:
+        tree, body = self.tree, self.tree.node_body
+        hips = []
+        for side, path in legs.items():
+            gaps = self._gaps(path)
+            ankle_start = len(path) - 1
+            if len(gaps) >= 2:
+                thigh, shin = sorted(np.argsort(gaps)[-2:])
+                plan.mapping[f"{side}_thigh"] = (body[path[thigh]], body[path[thigh + 1]])
+                plan.mapping[f"{side}_shin"] = (body[path[shin]], body[path[shin + 1]])
+                hips.append(self.p[path[thigh]])
+                ankle_start = shin + 1
+            else:
+                hips.append(self.p[path[0]])
+            foot = feet[side]
+            pts = self.points([foot], collision_only=True)
+            if pts.size == 0:
+                pts = self.points([foot])
+            toe = np.array([pts[:, 0].max(), pts[:, 1].mean(), pts[:, 2].min()])
+            plan.mapping[f"{side}_foot"] = (body[foot], self._site(plan, f"choreo_{side}_toe", foot, toe))
+            ankle = [n for n in path[ankle_start:] if n != foot] + [n for n in tree.subtree(foot) if n != foot]
+            plan.ignore_contact.extend(b for n in ankle for b in tree.node_bodies[n])
+            plan.ignore_contact.extend(b for b in tree.node_bodies[foot] if b != body[foot])
+        pelvis = self._site(plan, "choreo_pelvis", hip_node if hip_node > 1 else 1, np.mean(hips, axis=0))
+        for side, path in arms.items():
+            gaps = self._gaps(path)
+            last = path[-1]
+            pts = self.points(tree.subtree(last))
+            start = self.p[last]
+            direction = (pts.mean(axis=0) - start) if pts.size else (self.p[last] - self.p[path[0]])
+            if np.linalg.norm(direction) < 1e-6:
+                direction = self.p[last] - self.p[path[0]]
+            direction = direction / max(np.linalg.norm(direction), 1e-9)
+            reach = float(((pts - start) @ direction).max()) if pts.size else 0.02
+            hand = self._site(plan, f"choreo_{side}_hand", last, start + max(reach, 0.01) * direction)
+            if len(gaps) == 0:
+                plan.mapping[f"{side}_forearm"] = (body[last], hand)
+                continue
+            upper = int(np.argmax(gaps))
+            elbow = upper + 1
+            plan.mapping[f"{side}_upper_arm"] = (body[path[upper]], body[path[elbow]])
+            cluster = elbow
+            while cluster + 1 < len(path) and np.linalg.norm(self.p[path[cluster + 1]] - self.p[path[elbow]]) < 0.5 * gaps[upper]:
+                cluster += 1
+            if cluster + 1 < len(path):
+                plan.mapping[f"{side}_forearm"] = (body[path[cluster]], body[path[cluster + 1]])
+            else:
+                plan.mapping[f"{side}_forearm"] = (body[path[cluster]], hand)
+        if head:
+            neck_point = self.p[head[0]]
+        elif arms:
+            neck_point = np.mean([self.p[path[0]] for path in arms.values()], axis=0)
+        else:
+            neck_point = None
+        if neck_point is not None:
+            anchor = torso_top if torso_top > 1 else 1
+            plan.mapping["torso"] = (pelvis, self._site(plan, "choreo_neck", anchor, neck_point))
+        if head:
+            pts = self.points(tree.subtree(head[-1]))
+            top = np.array([pts[:, 0].mean(), pts[:, 1].mean(), pts[:, 2].max()]) if pts.size else self.p[head[-1]] + [0, 0, 0.02]
+            plan.mapping["head"] = (body[head[0]], self._site(plan, "choreo_head_top", head[-1], top))
+        plan.ignore_contact = list(dict.fromkeys(plan.ignore_contact))
+
+    def _report(self, plan: BodyPlan, arms: dict[str, int]) -> None:
+        found = ", ".join(f"{k} ({len(v)})" for k, v in plan.chains.items())
+        self.log.decide(f"chains from the tree: {found}; feet {plan.left_foot} / {plan.right_foot}")
+        if not arms:
+            self.log.decide("no arms found")
+        if "head" not in plan.chains:
+            self.log.decide("no head joints found")
+        if plan.unassigned:
+            self.log.decide(f"joints in no chain: {name_list(plan.unassigned)}")
+
+
+def find_body_plan(tree: KinematicTree, mj_model: mujoco.MjModel, coupled: set[str], log: ImportLog) -> BodyPlan:
+    """Chains, feet, mapping and mapping sites of a humanoid (see the module docstring)."""
+    return LimbFinder(tree, mj_model, coupled, log).find()

@@ -1,0 +1,251 @@
+"""MJCF -> an ``MjSpec`` of the robot alone.
+
+The model is kept as its authors wrote it (defaults, contact settings, joint damping and armature)
+except for what choreo's scene adds itself: actuators, sensors, keyframes, the floor and lights under
+``<worldbody>`` are removed, and joint equality constraints (MuJoCo's form of a mimic joint) become
+couplings. Figures the actuators carried (position-servo ``kp``/``kv``, ``forcerange``, ``ctrlrange``)
+are read before they go. The root body gets a free joint if it has none. Every body's inertia is
+written out explicitly (as MuJoCo computes it), so that Pinocchio and MuJoCo agree on the masses.
+Mesh and texture files are copied beside the new MJCF; a missing mesh becomes a fitted primitive.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from choreo.errors import RobotImportError
+from choreo.robot.import_log import ImportLog, name_list
+from choreo.robot.inertia import Inertial
+from choreo.robot.meshes import MeshStore
+from choreo.robot.primitives import fit_primitive
+from choreo.robot.source import Mimic, SourceJoint, SourceRobot
+
+MESH_FOLDER = "meshes"
+TEXTURE_FOLDER = "textures"
+
+
+def _asset_path(model_dir: Path, file: str, folder: str) -> Path:
+    path = Path(file)
+    if path.is_absolute():
+        return path
+    return model_dir / folder / path if folder else model_dir / path
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())[:300]
+
+
+class MjcfReader:
+    """Builds the :class:`SourceRobot` of one MJCF file."""
+
+    def __init__(self, path: Path, robot_dir: Path, log: ImportLog) -> None:
+        self.path = Path(path).resolve()
+        self.robot_dir = Path(robot_dir)
+        self.log = log
+
+    def read(self) -> SourceRobot:
+        try:
+            spec = mujoco.MjSpec.from_file(str(self.path))
+        except Exception as exc:
+            raise RobotImportError(f"{self.path} is not a valid MJCF ({_one_line(exc)}); fix the file") from None
+        self.spec = spec
+        self._strip_scene()
+        root = self._root_body()
+        self._copy_assets()
+        fusestatic = spec.compiler.fusestatic
+        spec.compiler.fusestatic = False  # one model body per spec body while reading inertias
+        try:
+            model = spec.compile()
+        except Exception as exc:
+            raise RobotImportError(f"{self.path} does not compile in MuJoCo ({_one_line(exc)}); fix the model") from None
+        finally:
+            spec.compiler.fusestatic = fusestatic
+        joints = self._joints(model)
+        self._remove_controls()
+        self._bake_inertias(model)
+        if not any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in root.joints):
+            root.add_freejoint(name="root")
+            self.log.decide(f"root body {root.name} had no free joint: added one (floating base)")
+        name = spec.modelname or self.path.stem
+        return SourceRobot(spec=spec, joints=joints, display_name=name, source_format="mjcf",
+                           kp=self.kp, kv=self.kv, self_collision=True)
+
+    # --- structure ---------------------------------------------------------------------------
+    def _strip_scene(self) -> None:
+        """Remove what is not the robot: world geoms (floor), world lights, keyframes."""
+        spec = self.spec
+        removed = []
+        for g in list(spec.worldbody.geoms):
+            removed.append(g.name or "geom")
+            spec.delete(g)
+        for light in list(spec.worldbody.lights):
+            spec.delete(light)
+        for key in list(spec.keys):
+            spec.delete(key)
+        for pair in list(spec.pairs):
+            spec.delete(pair)
+        if removed:
+            self.log.decide(f"removed world geoms {name_list(removed)} (the floor comes from choreo's scene)")
+
+    def _root_body(self) -> mujoco.MjsBody:
+        bodies = list(self.spec.worldbody.bodies)
+        if len(bodies) != 1:
+            names = [b.name for b in bodies]
+            raise RobotImportError(f"{self.path}: <worldbody> must hold exactly one robot body, found {names}; "
+                                   "import the robot's own MJCF, not a scene with several bodies")
+        root = bodies[0]
+        others = [j for j in root.joints if j.type != mujoco.mjtJoint.mjJNT_FREE]
+        if others:
+            raise RobotImportError(f"{self.path}: root body {root.name} has joints {[j.name for j in others]}; "
+                                   "choreo needs a floating (free) root body")
+        return root
+
+    # --- assets ------------------------------------------------------------------------------
+    def _copy_assets(self) -> None:
+        spec = self.spec
+        model_dir = self.path.parent
+        mesh_dir = spec.meshdir or ""
+        texture_dir = spec.texturedir or ""
+        meshes = MeshStore(self.robot_dir / MESH_FOLDER)
+        missing = []
+        for mesh in list(spec.meshes):
+            if not mesh.file:
+                continue  # mesh given by vertices
+            source = _asset_path(model_dir, mesh.file, mesh_dir)
+            try:
+                if not source.is_file():
+                    raise FileNotFoundError(mesh.file)
+                mesh.file = meshes.add(source)
+            except (OSError, ValueError):
+                missing.append(mesh.name or mesh.file)
+                self._replace_mesh(mesh)
+        textures = MeshStore(self.robot_dir / TEXTURE_FOLDER, convert=False)
+        for tex in spec.textures:
+            if tex.file:
+                source = _asset_path(model_dir, tex.file, texture_dir)
+                if source.is_file():
+                    tex.file = textures.add(source)
+                else:
+                    self.log.warn(f"texture {tex.file} not found: removed")
+                    tex.file = ""
+        for kind, items in (("height field", spec.hfields), ("skin", spec.skins)):
+            if any(getattr(item, "file", "") for item in items):
+                raise RobotImportError(f"{self.path}: {kind} files are not supported by add-robot; remove them")
+        spec.meshdir = MESH_FOLDER
+        spec.texturedir = TEXTURE_FOLDER
+        spec.modelfiledir = str(self.robot_dir)
+        if missing:
+            self.log.warn(f"mesh(es) {name_list(missing)} not found: replaced by primitives fitted to their bodies")
+
+    def _replace_mesh(self, mesh: mujoco.MjsMesh) -> None:
+        """Turn every geom that uses ``mesh`` into a primitive fitted to its body, then drop the mesh."""
+        for g in list(self.spec.geoms):
+            if g.meshname != mesh.name:
+                continue
+            body = g.parent
+            points = [np.zeros(3)] + [np.asarray(c.pos, dtype=np.float64) for c in body.bodies]
+            mass = float(body.mass) if body.explicitinertial and body.mass > 0 else 0.1
+            com = np.asarray(body.ipos, dtype=np.float64) if body.explicitinertial else np.zeros(3)
+            prim = fit_primitive(np.array(points), Inertial(mass, com, np.zeros((3, 3))))
+            g.type = {"box": mujoco.mjtGeom.mjGEOM_BOX, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+                      "sphere": mujoco.mjtGeom.mjGEOM_SPHERE}[prim.kind]
+            g.meshname = ""
+            size = np.zeros(3)
+            size[:len(prim.size)] = prim.size
+            g.size, g.pos, g.quat = size, prim.pos, prim.quat
+        self.spec.delete(mesh)
+
+    # --- joints and actuators ----------------------------------------------------------------
+    def _joints(self, model: mujoco.MjModel) -> list[SourceJoint]:
+        """Joint figures from the compiled model, actuators and joint equalities included."""
+        by_joint: dict[int, dict] = {}
+        kps, kvs = [], []
+        for a in range(model.nu):
+            if model.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
+                continue
+            info = by_joint.setdefault(int(model.actuator_trnid[a, 0]), {})
+            if model.actuator_forcelimited[a] and model.actuator_forcerange[a, 1] > 0:
+                info["effort"] = float(max(abs(model.actuator_forcerange[a, 0]), abs(model.actuator_forcerange[a, 1])))
+            if model.actuator_ctrllimited[a] and model.actuator_ctrlrange[a, 0] < model.actuator_ctrlrange[a, 1]:
+                info["ctrlrange"] = (float(model.actuator_ctrlrange[a, 0]), float(model.actuator_ctrlrange[a, 1]))
+            gain, bias = model.actuator_gainprm[a], model.actuator_biasprm[a]
+            if model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE and gain[0] > 0 and abs(bias[1] + gain[0]) < 1e-9:
+                kps.append(float(gain[0]))
+                kvs.append(float(-bias[2]))
+        self.kp = float(np.median(kps)) if kps else None
+        self.kv = float(np.median(kvs)) if kvs else None
+        mimics = self._joint_equalities(model)
+        out = []
+        for j in range(model.njnt):
+            kind = model.jnt_type[j]
+            if kind == mujoco.mjtJoint.mjJNT_FREE:
+                continue
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
+            if kind == mujoco.mjtJoint.mjJNT_BALL:
+                raise RobotImportError(f"{self.path}: joint {name} is a ball joint; choreo needs hinge or slide joints")
+            if not name:
+                raise RobotImportError(f"{self.path}: a hinge joint has no name; name every joint")
+            info = by_joint.get(j, {})
+            joint = SourceJoint(name=name, damping=float(model.dof_damping[model.jnt_dofadr[j]]),
+                                armature=float(model.dof_armature[model.jnt_dofadr[j]]),
+                                friction=float(model.dof_frictionloss[model.jnt_dofadr[j]]),
+                                effort=info.get("effort"), mimic=mimics.get(name))
+            if model.jnt_limited[j]:
+                joint.lower, joint.upper = (float(v) for v in model.jnt_range[j])
+            elif "ctrlrange" in info:
+                joint.lower, joint.upper = info["ctrlrange"]
+                joint.limit_source = "actuator ctrlrange"
+            if joint.effort is None and model.jnt_actfrclimited[j]:
+                joint.effort = float(max(abs(v) for v in model.jnt_actfrcrange[j]))
+            out.append(joint)
+        return out
+
+    def _joint_equalities(self, model: mujoco.MjModel) -> dict[str, Mimic]:
+        mimics = {}
+        for e in range(model.neq):
+            if model.eq_type[e] != mujoco.mjtEq.mjEQ_JOINT or model.eq_obj2id[e] < 0:
+                continue
+            follower = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.eq_obj1id[e])
+            source = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, model.eq_obj2id[e])
+            coef = model.eq_data[e, :5]
+            if np.any(np.abs(coef[2:]) > 1e-12):
+                self.log.warn(f"joint equality {follower} <- {source} is not linear: only its linear part is kept")
+            mimics[follower] = Mimic(source, float(coef[1]), float(coef[0]))
+        return mimics
+
+    def _remove_controls(self) -> None:
+        spec = self.spec
+        names = [a.name or a.target for a in spec.actuators]
+        for act in list(spec.actuators):
+            spec.delete(act)
+        for sensor in list(spec.sensors):
+            spec.delete(sensor)
+        coupled = []
+        for eq in list(spec.equalities):
+            if eq.type == mujoco.mjtEq.mjEQ_JOINT and eq.name2:
+                coupled.append(f"{eq.name1}<-{eq.name2}")
+                spec.delete(eq)
+        if names:
+            self.log.decide(f"removed the model's {len(names)} actuators (choreo adds its own position servos)")
+        if coupled:
+            self.log.decide(f"joint equalities {name_list(coupled)} became coupled joints")
+
+    def _bake_inertias(self, model: mujoco.MjModel) -> None:
+        """Write every body's compiled mass and inertia into the spec (bodies in spec order = model order)."""
+        bodies = list(self.spec.bodies)[1:]
+        for k, body in enumerate(bodies, start=1):
+            i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body.name) if body.name else k
+            body.explicitinertial = True
+            body.mass = float(model.body_mass[i])
+            body.ipos = model.body_ipos[i].copy()
+            body.iquat = model.body_iquat[i].copy()
+            body.inertia = np.maximum(model.body_inertia[i], 0.0)
+        self.spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_AUTO
+
+
+def read_mjcf(path: Path, robot_dir: Path, log: ImportLog) -> SourceRobot:
+    """Read an MJCF into a :class:`SourceRobot`; meshes are copied to ``robot_dir/meshes``."""
+    return MjcfReader(path, robot_dir, log).read()

@@ -1,0 +1,237 @@
+"""The stand pose of an imported robot, and the stand test.
+
+1. The **zero pose** (every joint at 0, clipped into its limits) is kept if its centre of mass
+   projects inside the support polygon of the feet and it stands in simulation.
+2. Otherwise a **balanced pose** is solved with Pinocchio: the root stays upright, both feet keep the
+   place and orientation they have in the zero pose (soles flat), and the leg joints move so that the
+   centre of mass lies over the centre of the support polygon. Damped Gauss-Newton on the foot poses
+   (``log6`` errors), the CoM ``xy`` and the root height; tried straight and with the hips lowered by
+   5 % and 10 % of the leg length.
+3. The **stand test** holds the pose for :data:`STAND_TEST_S` seconds in choreo's own simulation
+   (:func:`choreo.simulation.simulate`); the first candidate that does not fall is the stand pose.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from choreo.robot.body_geometry import body_points
+from choreo.robot.config import RobotConfig
+from choreo.robot.kinematics import KinematicTree
+from choreo.robot.model import Robot
+from choreo.simulation import SimulationResult, simulate
+from choreo.trajectory import FPS, Trajectory
+
+STAND_TEST_S = 10.0
+CROUCH_FRACTIONS = (0.0, 0.05, 0.10)
+_SOLE_TOLERANCE_M = 0.003
+
+
+@dataclass(frozen=True)
+class StandOutcome:
+    """The chosen stand pose (joint -> rad), what it is, and its stand-test result."""
+
+    pose: dict[str, float]
+    kind: str  # "zero" or "balanced (crouch x %)"
+    result: SimulationResult
+    com_margin_m: float
+
+    @property
+    def stands(self) -> bool:
+        return not self.result.fell
+
+
+def support_polygon(m: mujoco.MjModel, d: mujoco.MjData, foot_bodies: list[int]) -> np.ndarray:
+    """Vertices (K, 2) of the convex hull of the feet's geometry within 3 mm of their lowest point."""
+    pts = body_points(m, d, foot_bodies, collision_only=True)
+    if pts.size == 0:
+        pts = body_points(m, d, foot_bodies)
+    sole = pts[pts[:, 2] <= pts[:, 2].min() + _SOLE_TOLERANCE_M][:, :2]
+    try:
+        hull = ConvexHull(sole)
+        return sole[hull.vertices]
+    except (QhullError, ValueError):
+        return sole
+
+
+def polygon_margin(point: np.ndarray, polygon: np.ndarray) -> float:
+    """Signed distance (m) from ``point`` (2,) to the edge of a convex ``polygon`` (K, 2); > 0 inside."""
+    if len(polygon) < 3:
+        return -float(np.linalg.norm(polygon - point, axis=1).min()) if len(polygon) else -np.inf
+    centre = polygon.mean(axis=0)
+    margin = np.inf
+    for a, b in zip(polygon, np.roll(polygon, -1, axis=0)):
+        edge = b - a
+        normal = np.array([edge[1], -edge[0]]) / max(np.linalg.norm(edge), 1e-12)
+        if normal @ (centre - a) < 0:
+            normal = -normal
+        margin = min(margin, float(normal @ (point - a)))
+    return margin
+
+
+def polygon_centroid(polygon: np.ndarray) -> np.ndarray:
+    """Area centroid (2,) of a convex polygon (the mean of its points if degenerate)."""
+    if len(polygon) < 3:
+        return polygon.mean(axis=0)
+    x, y = polygon[:, 0], polygon[:, 1]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    cross = x * y1 - x1 * y
+    area = cross.sum() / 2
+    if abs(area) < 1e-12:
+        return polygon.mean(axis=0)
+    return np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / (6 * area)
+
+
+class BalanceSolver:
+    """Leg angles that put the CoM over the feet with the soles flat (see the module docstring)."""
+
+    def __init__(self, tree: KinematicTree, config: RobotConfig, leg_joints: list[str], feet: tuple[str, str],
+                 target_xy: np.ndarray) -> None:
+        import pinocchio as pin
+
+        self.pin = pin
+        self.tree = tree
+        self.model = tree.model
+        self.config = config
+        self.variables = [j for j in leg_joints if j in tree.v_index]
+        self.coupled = [c for c in config.coupled if c.name in tree.q_index]
+        self.feet = [self.model.getFrameId(f) for f in feet]
+        self.target_xy = np.asarray(target_xy, dtype=np.float64)
+        limits = {j.name: (j.lower, j.upper) for j in config.joints}
+        self.lower = np.array([limits[j][0] for j in self.variables])
+        self.upper = np.array([limits[j][1] for j in self.variables])
+
+    def _q(self, base: dict[str, float], root: np.ndarray, values: np.ndarray) -> np.ndarray:
+        angles = dict(base)
+        angles.update(zip(self.variables, values))
+        for c in self.coupled:
+            angles[c.name] = c.multiplier * angles.get(c.source, 0.0) + c.offset
+        return self.tree.q_from(angles, root)
+
+    def solve(self, base: dict[str, float], crouch_m: float, iterations: int = 60) -> dict[str, float]:
+        """``base`` pose with its leg joints changed; the hips ``crouch_m`` lower than in ``base``."""
+        pin, model = self.pin, self.model
+        data = model.createData()
+        values = np.array([base.get(j, 0.0) for j in self.variables])
+        reference = values.copy()
+        root = np.zeros(3)
+        q = self._q(base, root, values)
+        pin.framesForwardKinematics(model, data, q)
+        targets = [data.oMf[f].copy() for f in self.feet]
+        root_z = -crouch_m
+        cols = [self.tree.v_index[j] for j in self.variables]
+        coupling = {self.tree.v_index[c.name]: (self.variables.index(c.source), c.multiplier)
+                    for c in self.coupled if c.source in self.variables}
+        n = 3 + len(cols)
+        for _ in range(iterations):
+            q = self._q(base, root, values)
+            pin.computeJointJacobians(model, data, q)
+            pin.framesForwardKinematics(model, data, q)
+            rows, jac = [], []
+            for f, target in zip(self.feet, targets):
+                err = pin.log6(target.actInv(data.oMf[f]))
+                full = pin.Jlog6(target.actInv(data.oMf[f])) @ pin.getFrameJacobian(model, data, f, pin.LOCAL)
+                rows.append(err.vector)
+                jac.append(self._reduce(full, cols, coupling, n))
+            com = pin.centerOfMass(model, data, q)
+            jcom = pin.jacobianCenterOfMass(model, data, q)[:2]
+            rows.append(5.0 * (com[:2] - self.target_xy))
+            jac.append(5.0 * self._reduce(jcom, cols, coupling, n))
+            jz = np.zeros((1, n))
+            jz[0, 2] = 1.0
+            rows.append(np.array([root[2] - root_z]))
+            jac.append(jz)
+            reg = 1e-2
+            jreg = np.hstack([np.zeros((len(cols), 3)), reg * np.eye(len(cols))])
+            rows.append(reg * (values - reference))
+            jac.append(jreg)
+            r, J = np.concatenate(rows), np.vstack(jac)
+            if np.linalg.norm(r[:14]) < 1e-6:
+                break
+            step = np.linalg.solve(J.T @ J + 1e-6 * np.eye(n), -J.T @ r)
+            root = root + step[:3]
+            values = np.clip(values + step[3:], self.lower + 1e-4, self.upper - 1e-4)
+        out = dict(base)
+        out.update({j: float(v) for j, v in zip(self.variables, values)})
+        return out
+
+    @staticmethod
+    def _reduce(full: np.ndarray, cols: list[int], coupling: dict[int, tuple[int, float]], n: int) -> np.ndarray:
+        """Columns of a (k, nv) Jacobian for [root x, y, z, leg joints...], couplings folded in."""
+        out = np.zeros((full.shape[0], n))
+        out[:, :3] = full[:, :3]
+        for k, c in enumerate(cols):
+            out[:, 3 + k] = full[:, c]
+        for c, (k, mult) in coupling.items():
+            out[:, 3 + k] += mult * full[:, c]
+        return out
+
+
+def stand_test(robot: Robot, pose: dict[str, float], duration_s: float = STAND_TEST_S) -> SimulationResult:
+    """Hold ``pose`` for ``duration_s`` in simulation, starting on the floor; the result says if it fell."""
+    angles = np.array([pose.get(n, 0.0) for n in robot.joint_names])
+    frames = int(round(duration_s * FPS)) + 1
+    traj = Trajectory.from_fps(robot.joint_names, np.repeat(angles[None], frames, axis=0), FPS)
+    return simulate(robot, traj)
+
+
+def robot_with_stand(config: RobotConfig, pose: dict[str, float], mj_model: mujoco.MjModel) -> Robot:
+    """A :class:`Robot` whose stand pose is ``pose``, sharing an already compiled scene."""
+    stand = {k: float(v) for k, v in pose.items() if abs(v) > 1e-9 and k in config.joint_names}
+    robot = Robot(dataclasses.replace(config, stand=stand))
+    robot.mj_model = mj_model  # the scene does not depend on the stand pose
+    return robot
+
+
+def zero_pose(config: RobotConfig) -> dict[str, float]:
+    """Every joint at 0, clipped into its limits."""
+    return {j.name: float(np.clip(0.0, j.lower, j.upper)) for j in config.joints}
+
+
+def com_margin(tree: KinematicTree, config: RobotConfig, pose: dict[str, float], polygon: np.ndarray) -> float:
+    angles = dict(pose)
+    for c in config.coupled:
+        angles[c.name] = c.multiplier * angles.get(c.source, 0.0) + c.offset
+    com = tree.center_of_mass(tree.q_from(angles))
+    return polygon_margin(com[:2], polygon)
+
+
+def find_stand_pose(tree: KinematicTree, config: RobotConfig, mj_model: mujoco.MjModel, plain: mujoco.MjModel,
+                    leg_joints: list[str], leg_length_m: float) -> StandOutcome:
+    """Try the zero pose, then balanced poses; return the first that passes the stand test (else the best)."""
+    d = mujoco.MjData(plain)
+    free = next(j for j in range(plain.njnt) if plain.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE)
+    d.qpos[:] = 0.0
+    d.qpos[plain.jnt_qposadr[free] + 3] = 1.0
+    base = zero_pose(config)
+    for name, value in base.items():
+        j = mujoco.mj_name2id(plain, mujoco.mjtObj.mjOBJ_JOINT, name)
+        d.qpos[plain.jnt_qposadr[j]] = value
+    for c in config.coupled:
+        j = mujoco.mj_name2id(plain, mujoco.mjtObj.mjOBJ_JOINT, c.name)
+        d.qpos[plain.jnt_qposadr[j]] = c.multiplier * base.get(c.source, 0.0) + c.offset
+    mujoco.mj_kinematics(plain, d)
+    feet = [mujoco.mj_name2id(plain, mujoco.mjtObj.mjOBJ_BODY, b) for b in (config.left_foot, config.right_foot)]
+    extra = [mujoco.mj_name2id(plain, mujoco.mjtObj.mjOBJ_BODY, b) for b in config.fall.ignore_contact_bodies]
+    polygon = support_polygon(plain, d, feet + [b for b in extra if b >= 0])
+    tried: list[StandOutcome] = []
+    margin = com_margin(tree, config, base, polygon)
+    if margin > 0:
+        result = stand_test(robot_with_stand(config, base, mj_model), base)
+        tried.append(StandOutcome(base, "zero", result, margin))
+        if not result.fell:
+            return tried[-1]
+    solver = BalanceSolver(tree, config, leg_joints, (config.left_foot, config.right_foot), polygon_centroid(polygon))
+    for crouch in CROUCH_FRACTIONS:
+        pose = solver.solve(base, crouch * leg_length_m)
+        margin = com_margin(tree, config, pose, polygon)
+        result = stand_test(robot_with_stand(config, pose, mj_model), pose)
+        tried.append(StandOutcome(pose, f"balanced (hips {100 * crouch:.0f} % of the leg lower)", result, margin))
+        if not result.fell:
+            return tried[-1]
+    return max(tried, key=lambda o: (o.result.fall_time_s or 0.0))
