@@ -65,3 +65,9 @@ class ExportError(ChoreoError):
 
 class PlaybackError(ChoreoError):
     """A robot that cannot play the dance: unreachable, missing joints, live limits tighter than a key."""
+
+
+class RobotFellError(PlaybackError):
+    """The robot fell while playing; it was stopped and rested."""
+
+    exit_code = 3
