@@ -111,10 +111,11 @@ def main() -> None:
         print(json.dumps(info, indent=2))
         return
     print(f"{args.robot} {args.size} @ {args.fps:g} fps, {args.seconds:g} s dance, {os.cpu_count()} CPUs")
-    print(f"{'quality':8s} {'x264':10s} {'render s':>8s} {'fps':>6s} {'x real':>6s} {'cpu ms/f':>8s} {'MB':>5s} {'load':>5s}")
+    header = ("quality", "x264", "render s", "fps", "x real", "cpu ms/f", "MB", "load")
+    print(f"{header[0]:8s} {header[1]:10s} " + " ".join(f"{h:>8s}" for h in header[2:]))
     for r in rows:
-        print(f"{r['quality']:8s} {r['x264']:10s} {r['render_s']:8.2f} {r['fps']:6.1f} {r['x_realtime']:6.2f} "
-              f"{r['cpu_ms_per_frame']:8.1f} {r['mb']:5.2f} {r['load_before']:5.2f}")
+        print(f"{r['quality']:8s} {r['x264']:10s} {r['render_s']:8.2f} {r['fps']:8.1f} {r['x_realtime']:8.2f} "
+              f"{r['cpu_ms_per_frame']:8.1f} {r['mb']:8.2f} {r['load_before']:8.2f}")
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from choreo.cli.app import app, console, emit_json
 from choreo.errors import ChoreoError
 from choreo.export import read_dance
+from choreo.fileio import check_output_path
 from choreo.preview import PreviewOptions, render_still, render_video
 from choreo.preview.camera import CAMERAS
 from choreo.preview.look import QUALITIES
@@ -25,20 +26,47 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(match.group(1)), int(match.group(2))
 
 
+class FrameBar:
+    """A rich progress bar on stderr, shown from the first rendered frame on (and only on a terminal)."""
+
+    def __init__(self) -> None:
+        self._progress: Progress | None = None
+        self._task = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self._progress is None:
+            if not console.is_terminal:
+                return
+            self._progress = Progress(TextColumn("[bold]rendering"), BarColumn(), MofNCompleteColumn(),
+                                      TextColumn("frames"), TimeElapsedColumn(), TimeRemainingColumn(),
+                                      console=console, transient=True)
+            self._progress.start()
+            self._task = self._progress.add_task("render", total=total)
+        self._progress.update(self._task, completed=done, total=total)
+
+    def close(self) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+            self._progress = None
+
+
 @app.command("preview")
 def preview_command(
-    dance: Path | None = typer.Argument(None, help="Dance file (.npz or any format choreo exports). Omit it to see the robot turn in its stand pose."),
+    dance: Path | None = typer.Argument(
+        None, help="Dance file (.npz or any format choreo exports); omit it to see the robot turn in its stand pose."),
     robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
     output: Path | None = typer.Option(None, "--output", "-o", help="MP4 to write."),
-    audio: Path | None = typer.Option(None, "--audio", help="Song to mux in (default: the one named in the dance file)."),
+    audio: Path | None = typer.Option(None, "--audio", help="Song to mux in (default: the one the dance file names)."),
     size: str = typer.Option("1280x720", "--size", help="Frame size WIDTHxHEIGHT (even numbers)."),
     fps: float = typer.Option(30.0, "--fps", help="Video frames per second."),
     camera: str = typer.Option("track", "--camera", help=f"Camera: {', '.join(CAMERAS)}."),
-    kinematic: bool = typer.Option(False, "--kinematic", help="Pose the model frame by frame instead of simulating it."),
-    human: Path | None = typer.Option(None, "--human", help="Human dance (Tang 2018 DANCE_* folder or .bvh) drawn beside the robot."),
+    kinematic: bool = typer.Option(False, "--kinematic", help="Pose the model frame by frame instead of simulating."),
+    human: Path | None = typer.Option(
+        None, "--human", help="Human dance (Tang 2018 DANCE_* folder or .bvh) drawn beside the robot."),
     png: Path | None = typer.Option(None, "--png", help="Write one frame as PNG instead of a video."),
-    at: float | None = typer.Option(None, "--at", help="Time (s) of the --png frame (default: the middle of the dance)."),
-    quality: str = typer.Option("fast", "--quality", help=f"Render quality: {', '.join(QUALITIES)} (high: shadows, reflections, antialiasing; slower)."),
+    at: float | None = typer.Option(None, "--at", help="Time (s) of the --png frame (default: mid-dance)."),
+    quality: str = typer.Option(
+        "fast", "--quality", help=f"Render quality: {', '.join(QUALITIES)} (high: shadows, reflections, antialiasing)."),
     force: bool = typer.Option(False, "--force", help="Overwrite the output if it exists."),
     json_out: bool = typer.Option(False, "--json", help="Print what was written as JSON."),
 ) -> None:
@@ -51,19 +79,17 @@ def preview_command(
     options = PreviewOptions(width=width, height=height, fps=fps, camera=camera, kinematic=kinematic,
                              quality=quality, audio=audio, human=human)
     options.check()
+    check_output_path(png if png is not None else output, force)  # fail before any work is done
     bot = load_robot(robot)
     traj = read_dance(dance, bot) if dance is not None else None
     if png is not None:
         result = render_still(bot, traj, png, at_s=at, options=options, force=force)
     else:
-        with Progress(TextColumn("[bold]rendering"), BarColumn(), MofNCompleteColumn(), TextColumn("frames"),
-                      TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=True) as bar:
-            task = bar.add_task("render", total=None)
-
-            def report(done: int, total: int) -> None:
-                bar.update(task, completed=done, total=total)
-
-            result = render_video(bot, traj, output, options=options, force=force, progress=report)
+        bar = FrameBar()
+        try:
+            result = render_video(bot, traj, output, options=options, force=force, progress=bar)
+        finally:
+            bar.close()
     for warning in result.warnings:
         console.print(f"[yellow]warning:[/yellow] {warning}")
     if json_out:
@@ -71,6 +97,8 @@ def preview_command(
         return
     what = f"{result.frames} frames, {result.duration_s:.1f} s" if result.kind == "video" else "1 frame"
     fall = "" if result.fall_time_s is None else f"; [red]falls at {result.fall_time_s:.2f} s[/red]"
-    speed = f", {result.duration_s / result.render_s:.1f}x real time" if result.kind == "video" and result.render_s else ""
+    speed = ""
+    if result.kind == "video" and result.render_s > 0:
+        speed = f", {result.duration_s / result.render_s:.1f}x real time"
     console.print(f"wrote {result.output} ({what}, {result.width}x{result.height}, {result.mode}{fall}) "
                   f"in {result.total_s:.1f} s{speed}")

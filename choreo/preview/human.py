@@ -13,6 +13,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from choreo.errors import MotionError
+from choreo.preview.overlay import font
 
 BONES = (
     ("pelvis", "spine"), ("spine", "neck"), ("neck", "head"), ("head", "head_top"),
@@ -65,6 +66,8 @@ class SkeletonPanel:
         self._image = Image.new("RGB", (self.width, self.height), BACKGROUND)
         self._draw = ImageDraw.Draw(self._image)
         self._label = label
+        self._font_size = max(10, int(round(self.height / 36)))
+        self._font = font(self._font_size)
 
     def frame_index(self, t: float) -> int:
         return int(np.clip(round((t + self.offset_s) * self.fps), 0, self.positions.shape[0] - 1))
@@ -81,6 +84,8 @@ class SkeletonPanel:
         sy = self.floor_y - pose[:, 2] * self.pixels_per_m
         for a, b, color in self._bones:
             draw.line((sx[a], sy[a], sx[b], sy[b]), fill=color, width=self._line)
+        draw.text((self._line * 4, self.height - self._font_size * 2), self._label, fill=(170, 175, 185),
+                  font=self._font)
         head = self._index["head"]
         r = 0.09 * self.pixels_per_m
         draw.ellipse((sx[head] - r, sy[head] - r, sx[head] + r, sy[head] + r), outline=BODY_COLOR, width=self._line)

@@ -124,6 +124,9 @@ def _add_flat_mesh(spec: mujoco.MjSpec, name: str, vertices: np.ndarray, faces: 
     """A visual-only mesh geom (no collisions, no mass) fixed to the world."""
     mesh = spec.add_mesh(name=name, uservert=vertices.ravel().tolist(), userface=faces.ravel().tolist())
     mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+    mesh.scale = [1.0, 1.0, 1.0]  # the robot's MJCF may set a default mesh scale (e.g. mm -> m)
+    mesh.refpos = [0.0, 0.0, 0.0]
+    mesh.refquat = [1.0, 0.0, 0.0, 0.0]
     spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, pos=[0.0, 0.0, z],
                             contype=0, conaffinity=0, group=1, rgba=rgba)
 

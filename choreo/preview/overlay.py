@@ -103,7 +103,8 @@ class Overlay:
             label = f"FELL at {fall_time_s:.2f} s" + (f": {fall_reason}" if fall_reason else "")
             self._fall = text_patch(label, int(round(22 * s)), (255, 255, 255), FALL_RED + (210,))
         bar_height = max(3, int(round(6 * s)))
-        self._bar = (self.margin, self.width - self.margin, self.height - self.margin - bar_height, self.height - self.margin)
+        bottom = self.height - self.margin
+        self._bar = (self.margin, self.width - self.margin, bottom - bar_height, bottom)  # x0, x1, y0, y1
 
     # --- pieces --------------------------------------------------------------------------------
     def _beat_patch(self, level: float) -> Patch:
@@ -162,4 +163,5 @@ class Overlay:
         if self.fall_time_s is not None:
             fx = x0 + int(round((x1 - x0) * min(1.0, self.fall_time_s / self.duration_s)))
             w = max(2, int(round(3 * self.scale)))
-            frame[max(0, y0 - 2 * (y1 - y0)):min(self.height, y1 + (y1 - y0)), max(0, fx - w // 2):fx + w - w // 2] = FALL_RED
+            tall = y1 - y0
+            frame[max(0, y0 - 2 * tall):min(self.height, y1 + tall), max(0, fx - w // 2):fx + w - w // 2] = FALL_RED

@@ -19,12 +19,12 @@ import mujoco
 import numpy as np
 from PIL import Image
 
-from choreo.errors import AudioError, ChoreoError, RenderError
+from choreo.errors import ChoreoError
 from choreo.fileio import check_output_path, write_bytes_atomic
 from choreo.preview import camera as cameras
 from choreo.preview import gl
 from choreo.preview.human import SkeletonPanel, load_human
-from choreo.preview.look import DEFAULT_QUALITY, apply_flags, quality, render_model
+from choreo.preview.look import DEFAULT_QUALITY, apply_flags, quality, render_model, visual_faces
 from choreo.preview.motion import kinematic_poses, physics_poses, pose_sequence
 from choreo.preview.overlay import Overlay
 from choreo.preview.video import VideoEncoder, check_audio
@@ -34,6 +34,8 @@ from choreo.trajectory import Trajectory
 TURNTABLE_S = 6.0
 """Length (s) of the stand-pose turntable shown when no dance is given (one full turn)."""
 MAX_SIZE = (3840, 2160)
+HEAVY_MESH_FACES = 150_000
+"""Visual triangles above which Mesa's software renderer falls well below real time (docs/performance.md)."""
 SONG_KEYS = ("song_path", "audio_path", "song")
 """Dance metadata keys that may name the dance's song."""
 START_KEYS = ("audio_start_s", "song_start_s", "start_s")
@@ -57,7 +59,8 @@ class PreviewOptions:
 
     def check(self) -> None:
         if not (64 <= self.width <= MAX_SIZE[0] and 64 <= self.height <= MAX_SIZE[1]):
-            raise ChoreoError(f"size {self.width}x{self.height} is out of range; use 64x64 to {MAX_SIZE[0]}x{MAX_SIZE[1]}")
+            raise ChoreoError(f"size {self.width}x{self.height} is out of range; "
+                              f"use 64x64 to {MAX_SIZE[0]}x{MAX_SIZE[1]}")
         if self.width % 2 or self.height % 2:
             raise ChoreoError(f"size {self.width}x{self.height}: width and height must be even (H.264 needs it)")
         if not 1.0 <= self.fps <= 120.0:
@@ -202,7 +205,8 @@ def _plan(robot: Robot, trajectory: Trajectory | None, times: np.ndarray, option
     if options.human is not None:
         motion = load_human(options.human)
         offset = plan.audio_start_s - motion.start_s
-        plan.human = SkeletonPanel(motion, options.width // 2, options.height, offset_s=offset)
+        name = motion.metadata.get("name") or Path(options.human).name
+        plan.human = SkeletonPanel(motion, options.width // 2, options.height, offset_s=offset, label=f"human: {name}")
     return plan
 
 
@@ -267,6 +271,10 @@ class _FrameMaker:
         self.width, self.height = options.width, options.height
         self.view_width = self.width - (plan.human.width if plan.human is not None else 0)
         self.model = render_model(robot, self.view_width, self.height, look)
+        faces = visual_faces(self.model)
+        if faces > HEAVY_MESH_FACES:
+            plan.warnings.append(f"robot {robot.name} has {faces} visual mesh triangles; software rendering slows "
+                                 "down (decimate its meshes for faster previews)")
         self.data = mujoco.MjData(self.model)
         aspect = self.view_width / self.height
         orbit_period = plan.duration_s if plan.mode == "stand" else cameras.ORBIT_PERIOD_S

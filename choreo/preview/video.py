@@ -100,7 +100,8 @@ class VideoEncoder:
     def write(self, frame: np.ndarray) -> None:
         """Append one frame (height, width, 3) uint8."""
         if frame.shape != (self.height, self.width, 3) or frame.dtype != np.uint8:
-            raise RenderError(f"frame of shape {frame.shape} {frame.dtype}; expected ({self.height}, {self.width}, 3) uint8")
+            raise RenderError(f"frame of shape {frame.shape} {frame.dtype}; "
+                              f"expected ({self.height}, {self.width}, 3) uint8")
         assert self._proc is not None and self._proc.stdin is not None
         try:
             self._proc.stdin.write(memoryview(np.ascontiguousarray(frame)).cast("B"))

@@ -1,0 +1,262 @@
+"""``choreo preview``: real off-screen MuJoCo rendering, real ffmpeg encoding, decoded back and checked."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+import imageio_ffmpeg
+import numpy as np
+import pytest
+import soundfile as sf
+from PIL import Image
+
+from choreo.cli.main import main as cli_main
+from choreo.errors import RenderError
+from choreo.preview import PreviewOptions, render_still, render_video
+from choreo.preview import gl
+from choreo.preview.motion import kinematic_poses, physics_poses
+from choreo.robot import load_robot
+from choreo.trajectory import Trajectory
+
+from conftest import DATA, run_cli
+
+SIZE = (320, 240)
+FPS = 20.0
+FALL_RED = np.array([230, 60, 50])
+
+
+# --- fixtures ------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def nao():
+    return load_robot("nao")
+
+
+def _dance(robot, seconds: float, moves: bool, falls: bool = False, **metadata) -> Trajectory:
+    t = np.arange(int(seconds * 100) + 1) / 100.0
+    angles = np.tile(robot.stand_pose, (t.size, 1))
+    col = {n: i for i, n in enumerate(robot.joint_names)}
+    if moves:  # both arms swing forward and up once a second
+        for name in ("LShoulderPitch", "RShoulderPitch"):
+            angles[:, col[name]] = robot.stand_pose[col[name]] - 1.2 * (0.5 - 0.5 * np.cos(2 * np.pi * t))
+    if falls:  # bend far forward at the hips within 1 s
+        ramp = np.clip(t, 0.0, 1.0)
+        for name, target in (("LHipPitch", -1.4), ("RHipPitch", -1.4), ("LAnklePitch", 0.9), ("RAnklePitch", 0.9)):
+            angles[:, col[name]] += (target - robot.stand_pose[col[name]]) * ramp
+    return Trajectory.from_fps(robot.joint_names, angles, 100.0, metadata={"robot": robot.name, **metadata})
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory, nao):
+    """A folder with a synthetic song (clicks at 120 bpm) and three 2.5 s NAO dances."""
+    root = tmp_path_factory.mktemp("preview")
+    sr, seconds = 22050, 3.0
+    t = np.arange(int(sr * seconds)) / sr
+    song = 0.1 * np.sin(2 * np.pi * 220 * t)
+    click = 0.6 * np.exp(-np.arange(800) / 150) * np.sin(2 * np.pi * 1000 * np.arange(800) / sr)
+    for beat in np.arange(0.0, seconds, 0.5):
+        k = int(beat * sr)
+        song[k:k + 800] += click
+    sf.write(root / "song.wav", song.astype(np.float32), sr)
+    _dance(nao, 2.5, moves=True, song_path=str(root / "song.wav")).save(root / "wave.npz")
+    _dance(nao, 2.5, moves=False).save(root / "still.npz")
+    _dance(nao, 2.5, moves=False, falls=True).save(root / "fall.npz")
+    return root
+
+
+def _options(**kw) -> PreviewOptions:
+    return PreviewOptions(width=SIZE[0], height=SIZE[1], fps=FPS, **kw)
+
+
+def _streams(path: Path) -> tuple[bool, bool, float]:
+    """(has video, has audio, duration s) as ffmpeg reports them."""
+    text = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(path)],
+                          capture_output=True, text=True).stderr
+    h, m, s = re.search(r"Duration: (\d+):(\d+):([\d.]+)", text).groups()
+    return " Video: h264" in text, " Audio: aac" in text, int(h) * 3600 + int(m) * 60 + float(s)
+
+
+def _frames(path: Path) -> np.ndarray:
+    """Every decoded frame (N, H, W, 3) uint8."""
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    w, h = meta["size"]
+    return np.stack([np.frombuffer(f, np.uint8).reshape(h, w, 3) for f in reader])
+
+
+def _robot_region(frame: np.ndarray) -> np.ndarray:
+    """The middle of the picture, away from the overlays at the top and bottom edges."""
+    h, w = frame.shape[:2]
+    return frame[int(0.25 * h):int(0.85 * h), int(0.2 * w):int(0.8 * w)].astype(np.int16)
+
+
+def _red_fraction(frame: np.ndarray) -> float:
+    return float((np.abs(frame.astype(np.int16) - FALL_RED).max(axis=2) < 45).mean())
+
+
+# --- videos --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def wave_video(work, nao):
+    out = work / "wave.mp4"
+    result = render_video(nao, Trajectory.load(work / "wave.npz"), out, _options(camera="front"))
+    return out, result
+
+
+def test_video_decodes_with_sound_and_the_dance_length(wave_video):
+    out, result = wave_video
+    video, audio, duration = _streams(out)
+    assert video and audio
+    assert abs(duration - 2.5) < 0.2
+    frames = _frames(out)
+    assert frames.shape[1:] == (SIZE[1], SIZE[0], 3)
+    assert abs(len(frames) - 2.5 * FPS) <= 1
+    assert result.frames == len(frames) and result.audio and result.mode == "physics"
+    assert result.beats >= 3  # clicks every 0.5 s: the beat indicator has beats to show
+    assert all(f.std() > 10 for f in frames[:: len(frames) // 4])  # not blank
+
+
+def test_the_robot_visibly_moves(wave_video, work, nao):
+    frames = _frames(wave_video[0])
+    still_out = work / "still.mp4"
+    render_video(nao, Trajectory.load(work / "still.npz"), still_out, _options(camera="front"))
+    still = _frames(still_out)
+    i, j = int(0.1 * FPS), int(0.5 * FPS)  # arms down, arms up
+    moving = np.abs(_robot_region(frames[i]) - _robot_region(frames[j])).mean()
+    resting = np.abs(_robot_region(still[i]) - _robot_region(still[j])).mean()
+    assert moving > 1.0
+    assert moving > 5 * resting
+
+
+def test_a_fall_is_shown_and_marked(work, nao):
+    dance = Trajectory.load(work / "fall.npz")
+    out = work / "fall.mp4"
+    result = render_video(nao, dance, out, _options(camera="front"))
+    assert result.fall_time_s is not None and 0.2 < result.fall_time_s < 2.0
+    frames = _frames(out)
+    before = frames[int(0.5 * result.fall_time_s * FPS)]
+    after = frames[min(len(frames) - 1, int((result.fall_time_s + 0.2) * FPS))]
+    assert _red_fraction(before) < 0.002
+    assert _red_fraction(after) > 0.02  # red frame and banner at t_f
+
+
+def test_physics_poses_fall_while_kinematic_poses_stand(work, nao):
+    dance = Trajectory.load(work / "fall.npz")
+    times = np.array([0.0, 2.5])
+    qpos, result = physics_poses(nao, dance, times)
+    assert result.fell
+    assert qpos[1, 2] < nao.config.fall.min_height_ratio * nao.stand_torso_height  # the torso is down
+    kinematic = kinematic_poses(nao, dance, times)
+    assert np.allclose(kinematic[:, :2], kinematic[0, :2])  # root never leaves its spot
+    assert kinematic[1, 2] > 0.5 * kinematic[0, 2]
+
+
+def test_turntable_without_a_dance(work, nao):
+    out = work / "robot.mp4"
+    result = render_video(nao, None, out, PreviewOptions(width=SIZE[0], height=SIZE[1], fps=5.0))
+    assert result.mode == "stand" and result.camera == "orbit"
+    video, audio, duration = _streams(out)
+    assert video and not audio and abs(duration - 6.0) < 0.3
+    frames = _frames(out)
+    assert np.abs(_robot_region(frames[0]) - _robot_region(frames[len(frames) // 4])).mean() > 1.0  # it turns
+
+
+def test_still_png(work, nao):
+    out = work / "still.png"
+    result = render_still(nao, Trajectory.load(work / "wave.npz"), out, at_s=0.5, options=_options())
+    image = np.asarray(Image.open(out).convert("RGB"))
+    assert image.shape == (SIZE[1], SIZE[0], 3)
+    assert image.std() > 10 and result.kind == "png"
+    top = _robot_region(image)[: image.shape[0] // 8]
+    assert top.std() > 5  # the robot (arms up at 0.5 s) is in the upper middle, right way up
+
+
+def test_interrupted_render_leaves_nothing(work, nao):
+    out = work / "interrupted.mp4"
+
+    def stop(done: int, total: int) -> None:
+        if done == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        render_video(nao, Trajectory.load(work / "wave.npz"), out, _options(), progress=stop)
+    assert not out.exists()
+    assert not [p for p in work.iterdir() if p.name.startswith(".interrupted.mp4")]
+
+
+@pytest.mark.slow
+def test_human_panel_beside_the_robot(work, nao, shared):
+    folder = shared / "reference" / "dance" / "tang2018" / "DANCE_C_2"
+    out = work / "human.png"
+    render_still(nao, Trajectory.load(work / "wave.npz"), out, at_s=1.0,
+                 options=PreviewOptions(width=480, height=240, human=folder))
+    image = np.asarray(Image.open(out).convert("RGB")).astype(np.int16)
+    panel = image[:, 240:]
+    left_limbs = (np.abs(panel - np.array([90, 170, 255])).max(axis=2) < 30).sum()
+    right_limbs = (np.abs(panel - np.array([255, 140, 70])).max(axis=2) < 30).sum()
+    assert left_limbs > 30 and right_limbs > 30
+
+
+# --- the command line ----------------------------------------------------------------------------
+def test_cli_json(work, capsys):
+    out = work / "cli.mp4"
+    code = cli_main(["preview", str(work / "wave.npz"), "--robot", "nao", "-o", str(out), "--size", "160x120",
+                     "--fps", "10", "--kinematic", "--json"])
+    assert code == 0
+    import json
+
+    info = json.loads(capsys.readouterr().out)
+    assert info["output"] == str(out) and info["frames"] == 25 and info["mode"] == "kinematic"
+    assert {"fps", "duration_s", "render_s"} <= set(info)
+    assert out.is_file()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--robot", "no_such_robot", "-o", "{work}/a.mp4"], "unknown robot"),
+    (["--robot", "nao", "-o", "{work}/wave.mp4"], "already exists"),
+    (["--robot", "nao", "-o", "{work}/missing/a.mp4"], "does not exist"),
+    (["--robot", "nao", "-o", "{work}/a.mp4", "--size", "321x240"], "even"),
+    (["--robot", "nao", "-o", "{work}/a.mp4", "--camera", "drone"], "unknown camera"),
+    (["--robot", "nao"], "give either"),
+    (["--robot", "nao", "--png", "{work}/a.png", "--at", "99"], "outside the dance"),
+    (["--robot", "nao", "-o", "{work}/a.mp4", "--audio", "{work}/no_song.wav"], "does not exist"),
+    (["--robot", "nao", "-o", "{work}/a.mp4", "--audio", "{work}/wave.npz"], "no audio stream"),
+])
+def test_cli_bad_input(work, wave_video, capsys, args, message):
+    code = cli_main(["preview", str(work / "wave.npz"), *[a.format(work=work) for a in args]])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("error:") and message in err and "Traceback" not in err
+
+
+def test_cli_dance_of_another_robot(work, tiny_robot, capsys):
+    path = work / "tiny.npz"
+    Trajectory.from_fps(tiny_robot.joint_names, np.zeros((50, tiny_robot.dof))).save(path)
+    code = cli_main(["preview", str(path), "--robot", "nao", "-o", str(work / "tiny.mp4")])
+    err = capsys.readouterr().err
+    assert code == 2 and "do not match robot nao" in err
+    assert not (work / "tiny.mp4").exists()
+
+
+@pytest.mark.slow
+def test_cli_no_working_gl(work):
+    # GLX needs an X display; there is none here, so this backend cannot render
+    proc = run_cli("preview", "--robot", "nao", "--png", str(work / "nogl.png"),
+                   env={"MUJOCO_GL": "glx", "DISPLAY": ""})
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error:") and "apt-get install" in proc.stderr and "libosmesa6" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (work / "nogl.png").exists()
+
+
+def test_no_backend_at_all_names_packages(monkeypatch):
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(gl, "BACKENDS", ("no_such_backend",))
+    monkeypatch.setattr(gl, "_chosen", None)
+    monkeypatch.setattr(gl, "_user_backend", None)
+    with pytest.raises(RenderError, match="libegl1.*libosmesa6"):
+        gl.select_backend()
+
+
+def test_system_packages_file_lists_what_rendering_needs():
+    listed = (DATA.parent.parent / ".ci" / "system-packages.txt").read_text().split()
+    assert set(gl.system_packages()) <= set(listed)
