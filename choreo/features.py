@@ -215,12 +215,17 @@ def features_for_file(path: str | os.PathLike, cache: bool = True) -> MusicFeatu
     entry = feature_cache_path(path)
     if entry.is_file():
         try:
-            return MusicFeatures.load(entry)
+            cached = MusicFeatures.load(entry)
+            if cached.names == FEATURE_NAMES and cached.fps == FPS:
+                return cached
         except (OSError, ValueError, KeyError):
             pass
     features = music_features(*load_audio(path))
-    entry.parent.mkdir(parents=True, exist_ok=True)
-    features.save(entry)
+    try:
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        features.save(entry)
+    except OSError:  # a read-only or full cache only costs the next call a re-analysis
+        pass
     return features
 
 
@@ -240,6 +245,7 @@ def _frame_features(y: np.ndarray, chunk: int = _CHUNK_SAMPLES, margin: int = _C
     """
     import librosa  # lazy: heavy import
 
+    chunk, margin = chunk - chunk % HOP, margin - margin % HOP  # chunk starts on frame boundaries
     n_frames = 1 + len(y) // HOP
     tuning = _estimate_tuning(y)
     mfcc = np.empty((_N_MFCC, n_frames), np.float32)
@@ -379,7 +385,7 @@ def beat_phase(beat_frames: np.ndarray, n_frames: int, period: float) -> np.ndar
     """
     frames = np.arange(n_frames, dtype=np.float64)
     if len(beat_frames) == 0:
-        return np.mod(frames / period, 1.0).astype(np.float32)
+        return _below_one(np.mod(frames / period, 1.0))
     beats = np.asarray(beat_frames, np.float64)
     phase = np.mod((frames - beats[0]) / period, 1.0)
     after = np.mod((frames - beats[-1]) / period, 1.0)
@@ -388,7 +394,12 @@ def beat_phase(beat_frames: np.ndarray, n_frames: int, period: float) -> np.ndar
         inside = (frames >= beats[0]) & (frames < beats[-1])
         k = np.clip(np.searchsorted(beats, frames[inside], side="right") - 1, 0, len(beats) - 2)
         phase[inside] = (frames[inside] - beats[k]) / (beats[k + 1] - beats[k])
-    return np.clip(phase, 0.0, np.nextafter(1.0, 0.0)).astype(np.float32)
+    return _below_one(phase)
+
+
+def _below_one(phase: np.ndarray) -> np.ndarray:
+    """float32 in [0, 1): values that round up to 1.0 in float32 become the largest float32 below 1."""
+    return np.clip(phase.astype(np.float32), np.float32(0.0), np.nextafter(np.float32(1.0), np.float32(0.0)))
 
 
 def tempogram_at(onset: np.ndarray, lags: list[float], window: float) -> np.ndarray:
@@ -455,5 +466,5 @@ def _pad_frames(values: np.ndarray, n_frames: int, tempo_bpm: float, fps: int, n
     mask, phase = names.index("beat_mask"), names.index("beat_phase")
     padded[len(values):, mask] = 0.0
     steps = np.arange(1, extra + 1) * tempo_bpm / (60.0 * fps)
-    padded[len(values):, phase] = np.mod(values[-1, phase] + steps, 1.0)
+    padded[len(values):, phase] = _below_one(np.mod(values[-1, phase] + steps, 1.0))
     return padded

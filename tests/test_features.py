@@ -283,6 +283,7 @@ def test_bad_inputs_give_cli_error_and_exit_2(tmp_path, capsys):
         assert "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_cli_subprocess_error_has_no_traceback(tmp_path):
     bad = tmp_path / "notes.mp3"
     bad.write_text("not audio")
@@ -365,3 +366,13 @@ def test_window_slices_frames_and_rebases_beats(short_features):
     np.testing.assert_array_equal(padded.values[:f.frames - 600], f.values[600:])
     tail = padded.values[f.frames - 600:]
     assert (tail[:, 16] == 0).all() and (np.diff(tail[:, 17]) != 0).all()
+
+
+def test_unwritable_cache_still_returns_features(tmp_path, monkeypatch):
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("a file where the cache folder should be")
+    monkeypatch.setenv("CHOREO_CACHE", str(blocker))
+    path = tmp_path / "s.wav"
+    sf.write(path, song(3.0), 44_100)
+    f = features_for_file(path)
+    assert f.frames == 301 and f.tempo_bpm == pytest.approx(120.0, rel=0.02)
