@@ -368,6 +368,7 @@ def test_detect_format_and_default_name(tmp_path):
     assert detect_format(OP3) == "mjcf" and detect_format(OP2_BITBOTS) == "urdf"
     assert default_name(OP2_HAKUTURU) == "robotis_op2"
     assert default_name(Path("my robot!.urdf")) == "my_robot"
+    assert default_name(OP2_BITBOTS) == "darwin"  # robot.urdf: the URDF's <robot name>
 
 
 def _package(root: Path, folder: str, name: str) -> Path:

@@ -6,21 +6,22 @@ Rules (the figures in parentheses are what they give for the reference robots):
   takes its actuator's ``ctrlrange``; a joint with neither (URDF ``continuous``) gets [-pi, pi].
 - **Velocity limit** from the source; missing, non-positive or a placeholder (>= 50 rad/s: no geared
   servo turns a joint that fast; the ROBOTIS OP3 xacros say 100) -> :data:`DEFAULT_VELOCITY` = 4 rad/s,
-  a conservative figure below the no-load speed of the small servos of NAO (4.2-8.3 rad/s,
-  naoV50 URDF) and ROBOTIS OP2/OP3 (Dynamixel MX-28 5.7 rad/s, bit-bots URDF; XM430 4.8 rad/s).
+  a conservative figure below the joint speeds of NAO (4.16-8.27 rad/s, naoV50 URDF) and the OP2
+  (5.65 rad/s, bit-bots URDF).
 - **Effort limit** from the source (URDF ``effort``, MJCF actuator ``forcerange``); missing or a
   placeholder (more than 20x the estimate below; the OP3 xacros say 1000 N*m) -> the mass-based
   estimate ``0.5 * m * g * h_com``: the torque that holds half the robot's weight at the height of its
-  centre of mass (2.8 N*m for a 2.9 kg OP2 with h_com = 0.2 m: the MX-28's stall torque is 2.5 N*m).
+  centre of mass (3.6 N*m for the bit-bots OP2, 3.2 kg at h_com = 0.23 m, whose URDF says 2.8 N*m).
 - **Motor dynamics**, for joints whose source gives neither damping nor armature (URDFs rarely do): a DC
   servo's torque-speed line gives a damping ``b = effort / velocity`` (N*m*s/rad), and its reflected rotor
-  inertia is taken as ``armature = b * 0.05 s`` (a 50 ms mechanical time constant). For the OP3's
-  XM430 (4.1 N*m, 4.8 rad/s) this gives 0.85 and 0.043, against 1.084 and 0.045 identified in
-  MuJoCo Menagerie's OP3. Coupled joints take the figures of the joint they follow.
+  inertia is taken as ``armature = b * 0.05 s`` (a 50 ms mechanical time constant). For the OP3
+  (5 N*m forcerange; 4.8 rad/s, the XM430-W350 no-load speed in the ROBOTIS e-Manual, not checked
+  here) this gives 1.04 and 0.052, against 1.084 and 0.045 in MuJoCo Menagerie's OP3.
+  Coupled joints take the figures of the joint they follow.
 - **Servo gains** ``[actuation]``: the source's position-servo ``kp`` when it has one (OP3 21.1),
-  else ``kp = 3.5 * m * g * h_com`` N*m/rad: a stiffness several times the ``m g h`` that an inverted
-  pendulum of the robot's size needs at its ankles not to topple (OP3: 21.6). ``kv = 0``: the motor
-  damping above already damps the joints.
+  else ``kp = 3.5 * m * g * h_com`` N*m/rad: 3.5 times the stiffness ``m g h`` that an inverted
+  pendulum of the robot's size needs at its ankles not to topple (NAO 54.6, OP2 26). ``kv = 0``: the
+  motor damping above already damps the joints.
 """
 
 from __future__ import annotations

@@ -87,20 +87,23 @@ class ImportResult:
         }
 
 
-def detect_format(path: Path) -> str:
-    """``"urdf"`` (root element ``<robot>``) or ``"mjcf"`` (``<mujoco>``); raises on anything else."""
+def _xml_root(path: Path) -> ET.Element:
     path = Path(path)
     if not path.exists():
         raise RobotImportError(f"{path} does not exist; give the path of a URDF or MJCF file")
     if not path.is_file():
         raise RobotImportError(f"{path} is not a file; give the path of a URDF or MJCF file")
     try:
-        root = ET.parse(path).getroot()
+        return ET.parse(path).getroot()
     except ET.ParseError as exc:
-        raise RobotImportError(f"{path} is not valid XML ({exc}); fix the file") from None
+        raise RobotImportError(f"{path} is not valid XML ({exc}); give a URDF or MJCF file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise RobotImportError(f"{path} cannot be read ({exc})") from None
-    tag = root.tag.split("}")[-1]
+
+
+def detect_format(path: Path) -> str:
+    """``"urdf"`` (root element ``<robot>``) or ``"mjcf"`` (``<mujoco>``); raises on anything else."""
+    tag = _xml_root(path).tag.split("}")[-1]
     if tag == "robot":
         return "urdf"
     if tag == "mujoco":
@@ -108,11 +111,28 @@ def detect_format(path: Path) -> str:
     raise RobotImportError(f"{path} is neither a URDF (<robot>) nor an MJCF (<mujoco>) file (root element <{tag}>)")
 
 
-def default_name(path: Path) -> str:
-    """A robot name from a file name: ``robotis_op2.generated.urdf`` -> ``robotis_op2``."""
-    stem = Path(path).name.split(".")[0]
-    name = "".join(c if c.isalnum() or c in "_-" else "_" for c in stem).strip("_-") or "robot"
+_GENERIC_STEMS = {"robot", "model", "main", "scene", "urdf", "mjcf", "description"}
+
+
+def _clean_name(text: str) -> str:
+    name = "".join(c if c.isalnum() or c in "_-" else "_" for c in text).strip("_-")
+    while "__" in name:
+        name = name.replace("__", "_")
     return name[:64]
+
+
+def default_name(path: Path) -> str:
+    """A robot name from the file name (``robotis_op2.generated.urdf`` -> ``robotis_op2``); for a generic
+    file name (``robot.urdf``) the model's own name (``<robot name>``, ``<mujoco model>``)."""
+    stem = _clean_name(Path(path).name.split(".")[0])
+    if stem.lower() in _GENERIC_STEMS or not stem:
+        try:
+            root = _xml_root(path)
+            own = _clean_name(root.get("name") or root.get("model") or "")
+        except RobotImportError:
+            own = ""
+        stem = own or stem
+    return stem or "robot"
 
 
 def _timestep(control_period_s: float) -> float:
