@@ -48,13 +48,13 @@ def quality(name: str) -> Quality:
 def render_model(robot: Robot, width: int, height: int, look: Quality) -> mujoco.MjModel:
     """The robot's scene dressed for the camera, with an off-screen buffer of ``width`` x ``height``."""
     spec = build_spec(robot.config)
-    cell = max(0.05, round(robot.height_m / 2.0, 2))  # floor square (m), about half the robot's height
+    cell = max(0.05, round(0.7 * robot.height_m, 2))  # floor square (m), about 2/3 of the robot's height
     floor = spec.geom(FLOOR_NAME)
     if floor is not None:
         if look.checker:
             _checker_floor(spec, floor, cell, look)
         else:
-            _grid_floor(spec, floor, cell, half=max(3.0, 6.0 * robot.height_m))
+            _grid_floor(spec, floor, cell, half=max(3.0, 8.0 * robot.height_m))
     if look.sky:
         spec.add_texture(name="choreo_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
                          builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.42, 0.50, 0.60],
@@ -116,7 +116,7 @@ def _grid_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, half: f
             vertices.extend([x, y, 0.0] for x, y in corners)
             faces.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]])
     _add_flat_mesh(spec, "choreo_floor_grid", np.array(vertices), np.array(faces), z=0.0008,
-                   rgba=[0.42, 0.44, 0.48, 1.0])
+                   rgba=[0.34, 0.36, 0.40, 1.0])
 
 
 def _add_flat_mesh(spec: mujoco.MjSpec, name: str, vertices: np.ndarray, faces: np.ndarray, z: float,

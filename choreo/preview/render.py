@@ -111,7 +111,8 @@ class _Plan:
     mode: str
     camera: str
     duration_s: float
-    audio: Path | None = None
+    audio: Path | None = None  # the song muxed into the video
+    song: Path | None = None  # the dance's song (named in the overlay)
     audio_start_s: float = 0.0
     beat_times: np.ndarray | None = None
     fall_time_s: float | None = None
@@ -157,7 +158,7 @@ def render_still(robot: Robot, trajectory: Trajectory | None, output: Path, at_s
         at_s = 0.5 * duration
     if not 0.0 <= at_s <= duration + 1e-9:
         raise ChoreoError(f"--at {at_s:g} s is outside the dance (0 to {duration:.2f} s)")
-    plan = _plan(robot, trajectory, np.array([float(at_s)]), options, with_audio=False)
+    plan = _plan(robot, trajectory, np.array([float(at_s)]), options, video=False)
     backend = gl.select_backend()
     loop_start = time.perf_counter()
     with _FrameMaker(robot, plan, options) as maker:
@@ -179,34 +180,38 @@ def _frame_count(trajectory: Trajectory | None, fps: float) -> int:
 
 
 def _plan(robot: Robot, trajectory: Trajectory | None, times: np.ndarray, options: PreviewOptions,
-          with_audio: bool = True) -> _Plan:
+          video: bool = True) -> _Plan:
+    """Check the inputs (cheap checks first), then compute the poses at ``times`` (N,) s."""
+    warnings: list[str] = []
+    if trajectory is not None:
+        robot.check_joint_names(trajectory.joint_names)
+    start_s = 0.0 if trajectory is None else _metadata_float(trajectory.metadata, START_KEYS)
+    song = Path(options.audio) if options.audio is not None else None
+    if song is None and trajectory is not None:
+        song = _metadata_song(trajectory, warnings)
+    if song is not None and video:
+        check_audio(song)
+    motion = load_human(options.human) if options.human is not None else None
+
     if trajectory is None:
         qpos = np.repeat(pose_sequence(robot, robot.stand_pose[None, :]), times.size, axis=0)
         plan = _Plan(times, qpos, "stand", "orbit", TURNTABLE_S)
-        if with_audio and options.audio is not None:
-            check_audio(options.audio)
-            plan.audio = Path(options.audio)
-        return plan
-    robot.check_joint_names(trajectory.joint_names)
-    if options.kinematic:
+    elif options.kinematic:
         plan = _Plan(times, kinematic_poses(robot, trajectory, times), "kinematic", options.camera,
                      trajectory.duration_s)
     else:
         qpos, result = physics_poses(robot, trajectory, times)
         plan = _Plan(times, qpos, "physics", options.camera, trajectory.duration_s,
                      fall_time_s=result.fall_time_s, fall_reason=result.fall_reason)
-    plan.audio_start_s = _metadata_float(trajectory.metadata, START_KEYS)
-    song = Path(options.audio) if options.audio is not None else _metadata_song(trajectory, plan.warnings)
-    if song is not None:
-        if with_audio:
-            check_audio(song)
-            plan.audio = song
-        plan.beat_times = _beat_times(song, plan.audio_start_s, plan.duration_s, plan.warnings)
-    if options.human is not None:
-        motion = load_human(options.human)
-        offset = plan.audio_start_s - motion.start_s
+    plan.warnings, plan.song, plan.audio_start_s = warnings, song, start_s
+    if song is not None and video:
+        plan.audio = song
+        if trajectory is not None:
+            plan.beat_times = _beat_times(song, start_s, plan.duration_s, warnings)
+    if motion is not None:
         name = motion.metadata.get("name") or Path(options.human).name
-        plan.human = SkeletonPanel(motion, options.width // 2, options.height, offset_s=offset, label=f"human: {name}")
+        plan.human = SkeletonPanel(motion, options.width // 2, options.height, offset_s=start_s - motion.start_s,
+                                   label=f"human: {name}")
     return plan
 
 
@@ -285,7 +290,7 @@ class _FrameMaker:
         self.upright = self.frame_buffer[::-1]  # the same pixels, top row first
         self.view_buffer = (self.frame_buffer if plan.human is None
                             else np.zeros((self.height, self.view_width, 3), dtype=np.uint8))
-        song = plan.audio.stem if plan.audio is not None else None
+        song = plan.song.stem if plan.song is not None else None
         mode = {"physics": "simulated (MuJoCo)", "kinematic": "kinematic poses", "stand": "stand pose"}[plan.mode]
         self.overlay = Overlay(self.width, self.height, plan.duration_s, robot.config.display_name or robot.name,
                                " | ".join(p for p in (song, mode) if p), beat_times=plan.beat_times,

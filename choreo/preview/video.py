@@ -19,8 +19,11 @@ import numpy as np
 from choreo.errors import AudioError, RenderError
 from choreo.fileio import atomic_path
 
-PRESET = "superfast"
-"""x264 speed preset (see docs/performance.md: 'superfast' keeps 1280x720 at 30 fps above 3x real time)."""
+PRESET = "ultrafast"
+"""x264 speed preset. Encoding takes about a third of the CPU of a preview; 'ultrafast' costs half of
+'superfast' per frame at a higher PSNR, for larger files (docs/performance.md)."""
+X264_PARAMS = "deblock=0,0"
+"""Turn x264's in-loop deblocking filter back on (ultrafast drops it): no visible block edges, little CPU."""
 CRF = 23
 """x264 constant-rate factor (lower: better and bigger)."""
 AUDIO_BITRATE = "160k"
@@ -78,7 +81,8 @@ class VideoEncoder:
             cmd += ["-i", str(self.audio)]
         if self.bottom_up:
             cmd += ["-vf", "vflip"]
-        cmd += ["-map", "0:v:0", "-c:v", "libx264", "-preset", PRESET, "-crf", str(CRF), "-pix_fmt", "yuv420p"]
+        cmd += ["-map", "0:v:0", "-c:v", "libx264", "-preset", PRESET, "-x264-params", X264_PARAMS,
+                "-crf", str(CRF), "-pix_fmt", "yuv420p"]
         if self.audio is not None:
             cmd += ["-map", "1:a:0", "-c:a", "aac", "-b:a", AUDIO_BITRATE, "-ac", "2", "-af", "apad"]
         cmd += ["-t", duration, "-movflags", "+faststart", "-f", "mp4", str(out)]
