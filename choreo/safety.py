@@ -85,14 +85,25 @@ class SafetyLimits:
         if narrow:
             raise SafetyError(f"joints {narrow} have a range narrower than twice the margin {margin} rad; "
                               "use a smaller margin_rad")
+        lower, upper = margin_bounds(robot, margin)
         return cls(
-            lower=robot.lower + margin,
-            upper=robot.upper - margin,
+            lower=lower,
+            upper=upper,
             velocity=robot.velocity_limit * fraction,
             acceleration=acceleration_limit(robot, accel_time),
             margin_rad=margin,
             velocity_fraction=fraction,
         )
+
+
+def margin_bounds(robot: Robot, margin_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """Limits (J,) less ``margin_rad``, widened to include the robot's own stand pose.
+
+    A stand pose closer to a limit than the margin stays reachable (dances start and end in it),
+    as long as it is inside the hard limits.
+    """
+    stand = np.clip(robot.stand_pose, robot.lower, robot.upper)
+    return np.minimum(robot.lower + margin_rad, stand), np.maximum(robot.upper - margin_rad, stand)
 
 
 def acceleration_limit(robot: Robot, acceleration_time_s: float | None = None) -> np.ndarray:
@@ -254,7 +265,7 @@ def check_safe(
 
     Checks: every robot joint present; finite values; first time >= ``first_time_s``; times
     strictly increasing (and at least ``min_spacing_s`` apart, if given); angles at least
-    ``margin_rad`` inside the limits; speed between consecutive frames within
+    ``margin_rad`` inside the limits (:func:`margin_bounds`: the stand pose is always allowed); speed between consecutive frames within
     ``robot.velocity_limit``, including the move from the start pose (``start_pose``, default the
     stand pose) at 0 s to the first frame when ``from_stand`` (``velocity_limit`` (J,) overrides
     the robot's nominal limit); acceleration within
@@ -283,8 +294,8 @@ def check_safe(
         if min_spacing_s is not None and np.any(gaps < min_spacing_s - 1e-6):
             i = int(np.argmax(gaps < min_spacing_s - 1e-6))
             problems.append(f"frames {gaps[i]:.4f} s apart at {times[i + 1]:.4f} s, closer than {min_spacing_s} s")
-    lower = robot.lower + margin_rad - 1e-9
-    upper = robot.upper - margin_rad + 1e-9
+    lower, upper = margin_bounds(robot, margin_rad)
+    lower, upper = lower - 1e-9, upper + 1e-9
     for j, name in enumerate(robot.joint_names):
         for mask, side, limit in ((a[:, j] < lower[j], "below lower", robot.lower[j]),
                                   (a[:, j] > upper[j], "above upper", robot.upper[j])):

@@ -8,7 +8,7 @@ to the key), the layout of Aldebaran's xarconverter writer. A key at frame f pla
 (f - start_frame) / fps s. If a song is given, a ``BehaviorLayer`` named ``music`` holds a
 ``Play Sound`` box started at frame 1 with the file name as its ``File name`` parameter (put the
 file into the Choregraphe project). Metadata is a JSON comment (``<!-- choreo {...} -->``) and
-the robot name an attribute of the dance box. Degrees are rounded to 1e-6, frames handles to 1e-6.
+the robot name an attribute of the dance box. Degrees and handle frames are rounded to 1e-4.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ FORMAT = "choregraphe"
 NAMESPACE = "http://www.ald.softbankrobotics.com/schema/choregraphe/project.xsd"
 FPS = 25
 START_FRAME = 1
-_DECIMALS = 6
+_DECIMALS = 4
 _COMMENT_TAG = "choreo "
 
 # The Play Sound box's script (Python 2, NAOqi box API); written for choreo, not copied.
@@ -132,12 +132,12 @@ def xar_tree(robot: Robot, plan: ExportPlan, meta: dict[str, Any]) -> ET.Element
     ET.SubElement(diagram, "Link", {"inputowner": "1", "indexofinput": "2", "outputowner": "0", "indexofoutput": "2"})
     ET.SubElement(diagram, "Link", {"inputowner": "0", "indexofinput": "4", "outputowner": "1", "indexofoutput": "4"})
     tree = ET.ElementTree(project)
-    ET.indent(tree, space=" ")
+    ET.indent(tree, space="")
     return tree
 
 
 def _num(x: float) -> str:
-    text = f"{float(x):.6f}".rstrip("0").rstrip(".")
+    text = f"{float(x):.{_DECIMALS}f}".rstrip("0").rstrip(".")
     return "0" if text in ("-0", "") else text
 
 
@@ -214,11 +214,13 @@ def read_choregraphe_keyframes(path: Path, robot: Robot) -> tuple[Keyframes, dic
     fps = float(timeline.get("fps", FPS))
     start = int(timeline.get("start_frame", START_FRAME) or START_FRAME)
     curves: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+    skipped: list[str] = []
     try:
         for curve in (c for c in timeline.iter() if _local(c.tag) == "ActuatorCurve"):
             name = curve.get("actuator", "")
             unit = curve.get("unit", "0")
             if curve.get("mute", "0") == "1" or unit == "1" or name.endswith("Hand"):
+                skipped.append(name)
                 continue
             frames, values, handles, complete = [], [], [], True
             for key in (k for k in curve if _local(k.tag) == "Key"):
@@ -240,6 +242,7 @@ def read_choregraphe_keyframes(path: Path, robot: Robot) -> tuple[Keyframes, dic
     except (TypeError, ValueError) as exc:
         raise TrajectoryError(f"{path}: malformed Key or Tangent ({exc})") from None
     index, missing, ignored = select_joints(robot, list(curves), str(path))
+    ignored = ignored + [n for n in skipped if n not in robot.joint_names]
     period = robot.config.control_period_s
     kt, ka, kh = [], [], []
     for j, name in enumerate(robot.joint_names):

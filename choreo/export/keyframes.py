@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from choreo.robot.model import Robot
-from choreo.safety import CHECK_MARGIN_RAD, FIRST_KEY_TIME_S, check_safe
+from choreo.safety import CHECK_MARGIN_RAD, FIRST_KEY_TIME_S, check_safe, margin_bounds
 from choreo.trajectory import Trajectory
 
 #: Fitting tolerance: interpolated keys stay within 0.5 deg of the dense dance (smooth inputs).
@@ -395,6 +395,7 @@ def check_keyframes(robot: Robot, keys: Keyframes, *, margin_rad: float = CHECK_
     if tuple(keys.joint_names) != tuple(robot.joint_names):
         return [f"keyframe joints {list(keys.joint_names)} are not robot {robot.name}'s {list(robot.joint_names)}"]
     vmax = robot.velocity_limit
+    bounds = margin_bounds(robot, margin_rad)
     for j, name in enumerate(robot.joint_names):
         t, q = keys.times[j], keys.angles[j]
         if t.size == 0 or t.size != q.size:
@@ -411,7 +412,7 @@ def check_keyframes(robot: Robot, keys: Keyframes, *, margin_rad: float = CHECK_
             continue
         if min_spacing_s is not None and np.any(gaps < min_spacing_s - 1e-6):
             problems.append(f"{name}: keys {gaps.min():.4f} s apart, closer than {min_spacing_s} s")
-        lo, hi = robot.lower[j] + margin_rad - 1e-9, robot.upper[j] - margin_rad + 1e-9
+        lo, hi = bounds[0][j] - 1e-9, bounds[1][j] + 1e-9
         if q.min() < lo or q.max() > hi:
             problems.append(f"{name}: key angle {q.min() if q.min() < lo else q.max():.4f} rad outside "
                             f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}] less margin {margin_rad}")

@@ -161,10 +161,10 @@ def plan_op2(robot: Robot, trajectory: Trajectory, tolerance_rad: float = DEFAUL
 
     Douglas-Peucker over all joints at once picks the step times; each key takes the dance's pose
     at the middle of the hold that follows it (half of :data:`TRANSITION_TICKS` later), which
-    halves the lag the hold causes; values are quantised; then any
-    step whose move (over its ``time`` ticks, after the 3-tick hold) is faster than
-    :func:`move_speed_limit` is merged with a neighbour until none is. If the steps do not fit in pages ``start_page``..255,
-    the tolerance grows by half and the fit is redone.
+    halves the lag the hold causes; values are quantised; then any step whose move (over its
+    ``time`` ticks, after the 3-tick hold) is faster than :func:`move_speed_limit` is merged with
+    a neighbour until none is. If the steps do not fit in pages ``start_page``..255, the smallest
+    tolerance whose steps fit is found by bisection (``details["tolerance_used_deg"]``).
     """
     if not 1 <= start_page <= LAST_PAGE:
         raise ExportError(f"start page {start_page} is outside 1..{LAST_PAGE}")
@@ -172,8 +172,8 @@ def plan_op2(robot: Robot, trajectory: Trajectory, tolerance_rad: float = DEFAUL
     servos = ServoMap.for_robot(robot)
     capacity = (LAST_PAGE - start_page + 1) * STEPS_PER_PAGE
     move_limit = move_speed_limit(robot)
-    tolerance = tolerance_rad
-    for _ in range(12):
+
+    def steps_for(tolerance: float) -> tuple[np.ndarray, np.ndarray]:
         keys = fit_keyframes(dense, robot.stand_pose, period_s=TICK_S, tolerance_rad=tolerance,
                              min_gap_s=MIN_STEP_TICKS * TICK_S, max_gap_s=MAX_TIME_TICKS * TICK_S,
                              first_time_s=FIRST_KEY_TIME_S, shared_times=True, control_period_s=TICK_S)
@@ -182,13 +182,30 @@ def plan_op2(robot: Robot, trajectory: Trajectory, tolerance_rad: float = DEFAUL
         lead = np.full(ticks.size, 0.5 * TRANSITION_TICKS * TICK_S)
         lead[-1] = 0.0
         values = servos.to_values(dense.sample(ticks * TICK_S + lead))
-        ticks, values = merge_fast_steps(ticks, values, servos, robot.stand_pose, move_limit)
-        if ticks.size <= capacity:
-            break
-        tolerance *= 1.5
-    else:
-        raise ExportError(f"the dance needs more than {capacity} OP2 steps (pages {start_page}-{LAST_PAGE}); "
-                          "use a lower --start-page or a shorter dance")
+        return merge_fast_steps(ticks, values, servos, robot.stand_pose, move_limit)
+
+    tolerance = tolerance_rad
+    ticks, values = steps_for(tolerance)
+    if ticks.size > capacity:  # the smallest tolerance (bisection on a log scale) whose steps fit the pages
+        low, high = tolerance, None
+        for _ in range(20):
+            high = low * 2.0
+            ticks, values = steps_for(high)
+            if ticks.size <= capacity:
+                break
+            low = high
+        else:
+            raise ExportError(f"the dance needs more than {capacity} OP2 steps (pages {start_page}-{LAST_PAGE}); "
+                              "use a lower --start-page or a shorter dance")
+        best = (high, ticks, values)
+        for _ in range(8):
+            mid = math.sqrt(low * high)
+            ticks, values = steps_for(mid)
+            if ticks.size <= capacity:
+                high, best = mid, (mid, ticks, values)
+            else:
+                low = mid
+        tolerance, ticks, values = best
     keys = op2_keyframes(robot, ticks, values, servos, robot.stand_pose)
     pages = int(math.ceil(ticks.size / STEPS_PER_PAGE))
     details = {"start_page": start_page, "pages": list(range(start_page, start_page + pages)),
