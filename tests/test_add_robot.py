@@ -19,6 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from choreo.cli.main import main
+from choreo.errors import RobotImportError
 from choreo.paths import shared_dir
 from choreo.robot import load_robot
 from choreo.robot.body_geometry import geom_corners
@@ -413,6 +414,25 @@ def test_package_found_by_folder_name(tmp_path):
     urdf = pkg / "urdf" / "r.urdf"
     urdf.write_text("<robot name='r'/>")
     assert PackageResolver(urdf, environ={}).resolve("package://plain_pkg/meshes/a.obj").path == (pkg / "meshes" / "a.obj").resolve()
+
+
+def test_collada_mesh_converted_to_obj(tmp_path):
+    import trimesh
+
+    from choreo.robot.meshes import MeshStore, mesh_bounds
+
+    trimesh.creation.box(extents=[0.1, 0.2, 0.3]).export(str(tmp_path / "part.dae"))
+    store = MeshStore(tmp_path / "out")
+    name = store.add(tmp_path / "part.dae")
+    assert name == "part.obj" and store.add(tmp_path / "part.dae") == name  # converted once
+    assert mesh_bounds(tmp_path / "out" / name) == pytest.approx(np.array([[-0.05, -0.1, -0.15], [0.05, 0.1, 0.15]]))
+
+
+def test_xacro_refused(tmp_path):
+    xacro = tmp_path / "robot.urdf.xacro"
+    xacro.write_text('<robot xmlns:xacro="http://www.ros.org/wiki/xacro" name="r"><xacro:property name="a" value="1"/></robot>')
+    with pytest.raises(RobotImportError, match="xacro"):
+        detect_format(xacro)
 
 
 def test_parse_package_dirs():

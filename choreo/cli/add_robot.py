@@ -51,7 +51,8 @@ def add_robot_command(
     package_dir: list[str] = typer.Option(
         [], "--package-dir", help="PKG=DIR: the folder of ROS package PKG, for package:// mesh paths (repeatable)."),
     mapping: Path = typer.Option(
-        None, "--mapping", help="TOML file whose \\[chains], \\[mapping], \\[stand], \\[feet] override the detected ones."),
+        None, "--mapping",
+        help="TOML file whose \\[chains], \\[mapping], \\[stand], \\[feet] override the detected ones."),
     control_period: float = typer.Option(
         DEFAULT_CONTROL_PERIOD_S, "--control-period", help="The robot's command cycle in seconds."),
     force: bool = typer.Option(False, "--force", help="Replace an existing robot of that name."),

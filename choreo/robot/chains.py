@@ -109,6 +109,10 @@ class LimbFinder:
             pts = self.points([node])
         return float(pts[:, 2].min()) if pts.size else float(self.p[node][2])
 
+    def highest(self, node: int) -> float:
+        pts = self.points([node])
+        return float(pts[:, 2].max()) if pts.size else float(self.p[node][2])
+
     def centre(self, nodes: list[int]) -> np.ndarray:
         pts = self.points(nodes)
         return pts.mean(axis=0) if pts.size else self.p[nodes[-1]].copy()
@@ -160,7 +164,7 @@ class LimbFinder:
         head_path: list[int] = []
         centre = [n for n in upper_leaves if n not in arm_nodes and abs(self.centre([n])[1]) <= max(tie, 0.01)]
         if centre:
-            head_leaf = max(centre, key=lambda n: self.points([n])[:, 2].max() if self.points([n]).size else self.p[n][2])
+            head_leaf = max(centre, key=self.highest)
             anchor = tree.lca(head_leaf, arm_top) if arm_top is not None else tree.lca(head_leaf, hip_node)
             branch = next(n for n in tree.path(head_leaf) if n not in tree.path(anchor) and n != anchor)
             ends = [n for n in tree.subtree(branch) if not tree.children(n)]
@@ -205,7 +209,8 @@ class LimbFinder:
         if not below or pair is None:
             raise RobotImportError(
                 "found no legs: a humanoid needs two limbs, left and right, reaching the ground well below its root "
-                "(an arm or a single-legged robot cannot dance here); give the chains with --mapping if the detection is wrong")
+                "(an arm or a single-legged robot cannot dance here); "
+                "give the chains with --mapping if the detection is wrong")
         a, b = pair
         ya, yb = self.centre([a])[1], self.centre([b])[1]
         side_a = self._side(a, ya, 1e-3)
@@ -286,7 +291,8 @@ class LimbFinder:
             elbow = upper + 1
             plan.mapping[f"{side}_upper_arm"] = (body[path[upper]], body[path[elbow]])
             cluster = elbow
-            while cluster + 1 < len(path) and np.linalg.norm(self.p[path[cluster + 1]] - self.p[path[elbow]]) < 0.5 * gaps[upper]:
+            near = 0.5 * gaps[upper]  # joints this close to the elbow belong to the elbow
+            while cluster + 1 < len(path) and np.linalg.norm(self.p[path[cluster + 1]] - self.p[path[elbow]]) < near:
                 cluster += 1
             if cluster + 1 < len(path):
                 plan.mapping[f"{side}_forearm"] = (body[path[cluster]], body[path[cluster + 1]])
@@ -303,7 +309,10 @@ class LimbFinder:
             plan.mapping["torso"] = (pelvis, self._site(plan, "choreo_neck", anchor, neck_point))
         if head:
             pts = self.points(tree.subtree(head[-1]))
-            top = np.array([pts[:, 0].mean(), pts[:, 1].mean(), pts[:, 2].max()]) if pts.size else self.p[head[-1]] + [0, 0, 0.02]
+            if pts.size:
+                top = np.array([pts[:, 0].mean(), pts[:, 1].mean(), pts[:, 2].max()])
+            else:
+                top = self.p[head[-1]] + np.array([0.0, 0.0, 0.02])
             plan.mapping["head"] = (body[head[0]], self._site(plan, "choreo_head_top", head[-1], top))
         plan.ignore_contact = list(dict.fromkeys(plan.ignore_contact))
 

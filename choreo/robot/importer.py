@@ -33,7 +33,7 @@ import tomli_w
 import choreo
 from choreo.errors import ChoreoError, OutputExistsError, RobotImportError
 from choreo.fileio import atomic_dir
-from choreo.paths import user_robots_dir
+from choreo.paths import builtin_robots_dir, user_robots_dir
 from choreo.robot.actuation import apply_motor_dynamics, joint_specs, servo_gains
 from choreo.robot.body_geometry import body_points
 from choreo.robot.chains import BodyPlan, find_body_plan
@@ -103,7 +103,11 @@ def _xml_root(path: Path) -> ET.Element:
 
 def detect_format(path: Path) -> str:
     """``"urdf"`` (root element ``<robot>``) or ``"mjcf"`` (``<mujoco>``); raises on anything else."""
-    tag = _xml_root(path).tag.split("}")[-1]
+    root = _xml_root(path)
+    tag = root.tag.split("}")[-1]
+    if Path(path).suffix.lower() == ".xacro" or any("xacro" in el.tag.split("}")[0] for el in root.iter()):
+        raise RobotImportError(f"{path} is a xacro file; expand it first (xacro {Path(path).name} > robot.urdf) "
+                               "and import the URDF")
     if tag == "robot":
         return "urdf"
     if tag == "mujoco":
@@ -171,6 +175,8 @@ class RobotImporter:
         self.force = force
         self.target = user_robots_dir() / self.name
         self.log = ImportLog()
+        if (builtin_robots_dir() / self.name / "robot.toml").is_file():
+            self.log.warn(f"a built-in robot is also called {self.name!r}; this import shadows it")
 
     def run(self) -> ImportResult:
         start = time.perf_counter()
@@ -212,8 +218,8 @@ class RobotImporter:
         specs, couplings = joint_specs(src.joints, mass, com_height, self.log)
         apply_motor_dynamics(src.spec, src.joints, specs, self.log)
         gains = servo_gains(mass, com_height, src.kp, src.kv)
-        self.log.decide(f"servo gains kp = {gains.kp:g} N*m/rad, kv = {gains.kv:g} "
-                        + ("(from the source's position actuators)" if src.kp else "(kp = 3.5 * mass * g * CoM height)"))
+        why = "(from the source's position actuators)" if src.kp else "(kp = 3.5 * mass * g * CoM height)"
+        self.log.decide(f"servo gains kp = {gains.kp:g} N*m/rad, kv = {gains.kv:g} {why}")
         for site in plan.sites:
             src.spec.body(site.body).add_site(name=site.name, pos=site.pos, size=[0.005, 0, 0], group=5)
         mjcf.write_text(src.spec.to_xml(), encoding="utf-8")
@@ -296,12 +302,14 @@ class RobotImporter:
         data["actuation"] = {"kp": gains.kp, "kv": gains.kv}
         data["stand"] = dict(stand)
         data["feet"] = {"left": plan.left_foot, "right": plan.right_foot}
-        data["fall"] = {"min_height_ratio": 0.65, "max_tilt_deg": 50.0, "ignore_contact_bodies": list(plan.ignore_contact)}
+        data["fall"] = {"min_height_ratio": 0.65, "max_tilt_deg": 50.0,
+                        "ignore_contact_bodies": list(plan.ignore_contact)}
         data["chains"] = {k: list(v) for k, v in plan.chains.items()}
         data["mapping"] = {k: list(v) for k, v in plan.mapping.items()}
         data["sources"] = {
             "model": f"imported by choreo add-robot from {self.source.name} ({self.format.upper()})",
-            "limits": "joint limits, velocities and efforts from the source where given; fallbacks in [import].warnings",
+            "limits": "joint limits, velocities and efforts from the source where given; "
+                      "fallbacks in [import].warnings",
             "rules": "fallbacks, motor model and gains: docs/add-robot.md",
         }
         record: dict[str, Any] = {

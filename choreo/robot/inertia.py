@@ -44,7 +44,9 @@ def combine(parts: list[Inertial]) -> Inertial:
 def is_physical(inertia: np.ndarray, tolerance: float = 1e-12) -> bool:
     """True if ``inertia`` (3, 3) is symmetric positive definite and obeys the triangle inequality."""
     inertia = np.asarray(inertia, dtype=np.float64)
-    if not np.all(np.isfinite(inertia)) or not np.allclose(inertia, inertia.T, atol=1e-9 + 1e-6 * np.abs(inertia).max()):
+    if not np.all(np.isfinite(inertia)):
+        return False
+    if not np.allclose(inertia, inertia.T, atol=1e-9 + 1e-6 * np.abs(inertia).max()):
         return False
     principal = np.linalg.eigvalsh(0.5 * (inertia + inertia.T))
     if principal.min() <= tolerance:

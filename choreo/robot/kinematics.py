@@ -35,7 +35,8 @@ class KinematicTree:
         try:
             model = pin.buildModelFromMJCF(str(mjcf))
         except Exception as exc:
-            raise RobotImportError(f"Pinocchio cannot read the converted model ({' '.join(str(exc).split())[:200]})") from None
+            reason = " ".join(str(exc).split())[:200]
+            raise RobotImportError(f"Pinocchio cannot read the converted model ({reason})") from None
         if model.njoints < 2 or model.joints[1].shortname() != "JointModelFreeFlyer":
             raise RobotImportError("the converted model has no floating root in Pinocchio")
         node_body = [""] * model.njoints

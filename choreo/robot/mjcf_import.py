@@ -60,7 +60,8 @@ class MjcfReader:
         try:
             model = spec.compile()
         except Exception as exc:
-            raise RobotImportError(f"{self.path} does not compile in MuJoCo ({_one_line(exc)}); fix the model") from None
+            reason = _one_line(exc)
+            raise RobotImportError(f"{self.path} does not compile in MuJoCo ({reason}); fix the model") from None
         finally:
             spec.compiler.fusestatic = fusestatic
         joints = self._joints(model)
@@ -172,7 +173,8 @@ class MjcfReader:
             if model.actuator_ctrllimited[a] and model.actuator_ctrlrange[a, 0] < model.actuator_ctrlrange[a, 1]:
                 info["ctrlrange"] = (float(model.actuator_ctrlrange[a, 0]), float(model.actuator_ctrlrange[a, 1]))
             gain, bias = model.actuator_gainprm[a], model.actuator_biasprm[a]
-            if model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE and gain[0] > 0 and abs(bias[1] + gain[0]) < 1e-9:
+            servo = model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE and abs(bias[1] + gain[0]) < 1e-9
+            if servo and gain[0] > 0:  # a position servo: force = kp * (ctrl - q) - kv * qdot
                 kps.append(float(gain[0]))
                 kvs.append(float(-bias[2]))
         self.kp = float(np.median(kps)) if kps else None

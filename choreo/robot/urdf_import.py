@@ -30,7 +30,15 @@ import numpy as np
 
 from choreo.errors import RobotImportError
 from choreo.robot.import_log import ImportLog, name_list
-from choreo.robot.inertia import Inertial, box_inertia, combine, is_physical, is_plausible, principal_axes, size_from_mass
+from choreo.robot.inertia import (
+    Inertial,
+    box_inertia,
+    combine,
+    is_physical,
+    is_plausible,
+    principal_axes,
+    size_from_mass,
+)
 from choreo.robot.meshes import MeshStore, PackageResolver, mesh_bounds
 from choreo.robot.primitives import Primitive, fit_primitive
 from choreo.robot.source import Mimic, SourceJoint, SourceRobot
@@ -102,7 +110,8 @@ class UrdfReader:
             urdf = yourdfpy.URDF.load(str(self.path), build_scene_graph=False, load_meshes=False,
                                       load_collision_meshes=False)
         except Exception as exc:
-            raise RobotImportError(f"{self.path} is not a valid URDF ({' '.join(str(exc).split())[:200]}); fix the file") from None
+            reason = " ".join(str(exc).split())[:200]
+            raise RobotImportError(f"{self.path} is not a valid URDF ({reason}); fix the file") from None
         if urdf.robot is None or not urdf.robot.links:
             raise RobotImportError(f"{self.path} has no <link>; a URDF robot needs links and joints")
         return urdf.robot
@@ -123,8 +132,9 @@ class UrdfReader:
             self.children[j.parent].append(j)
         roots = [n for n in self.links if n not in child_joint]
         if len(roots) != 1:
-            raise RobotImportError(f"{self.path}: the URDF must have exactly one root link, found {roots or 'none (a loop)'}")
-        self.total_mass = sum(link.inertial.mass for link in robot.links if link.inertial is not None and link.inertial.mass)
+            found = roots or "none (a loop)"
+            raise RobotImportError(f"{self.path}: the URDF must have exactly one root link, found {found}")
+        self.total_mass = sum(link.inertial.mass or 0.0 for link in robot.links if link.inertial is not None)
         if self.total_mass <= 0:
             raise RobotImportError(f"{self.path}: no link has a mass; a robot to simulate needs <inertial> masses")
 
@@ -144,9 +154,11 @@ class UrdfReader:
         self._build(root, spec.worldbody)
         for why, links in self._missing.items():
             links = list(dict.fromkeys(links))
-            self.log.warn(f"{why}: {'link' if len(links) == 1 else 'links'} {name_list(links)} got a fitted primitive instead")
+            which = "link" if len(links) == 1 else "links"
+            self.log.warn(f"{why}: {which} {name_list(links)} got a fitted primitive instead")
         if self.fitted_links:
-            self.log.decide(f"links with mass but no collision geometry got a fitted primitive: {name_list(self.fitted_links)}")
+            self.log.decide("links with mass but no collision geometry got a fitted primitive: "
+                            + name_list(self.fitted_links))
         if self.fixed_inertia:
             self.log.warn(f"inertia of {name_list(self.fixed_inertia)} is not physical or not plausible "
                           "(wrong units or placeholder): replaced by a box inertia estimated from the link's geometry")
@@ -202,7 +214,8 @@ class UrdfReader:
                 out.append(_Geometry("box", tuple(half), pose, corners=_box_corners(-half, half, pose), rgba=rgba))
             elif g.sphere is not None:
                 r = float(g.sphere.radius)
-                out.append(_Geometry("sphere", (r,), pose, corners=_box_corners(-np.full(3, r), np.full(3, r), pose), rgba=rgba))
+                corners = _box_corners(-np.full(3, r), np.full(3, r), pose)
+                out.append(_Geometry("sphere", (r,), pose, corners=corners, rgba=rgba))
             elif g.cylinder is not None:
                 r, half_len = float(g.cylinder.radius), 0.5 * float(g.cylinder.length)
                 ext = np.array([r, r, half_len])
@@ -224,7 +237,9 @@ class UrdfReader:
 
     def _mesh_geometry(self, link: str, mesh, pose: np.ndarray, rgba) -> _Geometry | None:
         found = self.resolver.resolve(mesh.filename)
-        scale = np.ones(3) if mesh.scale is None else np.broadcast_to(np.asarray(mesh.scale, dtype=np.float64), (3,)).copy()
+        scale = np.ones(3)
+        if mesh.scale is not None:
+            scale = np.broadcast_to(np.asarray(mesh.scale, dtype=np.float64), (3,)).copy()
         if found.path is None:
             package = found.note if found.note.startswith("package") else f"mesh {mesh.filename} not found"
             self._missing[package].append(link)
@@ -269,8 +284,9 @@ class UrdfReader:
         else:
             self._add_joint(body, group.joint)
         parts: list[Inertial] = []
-        has_visual = any(self.links[link].visuals for link, _ in group.members)
+        collision_group = _COLLISION_GROUP if any(self.links[link].visuals for link, _ in group.members) else 0
         for link, pose in group.members:
+            element = self.links[link]
             visuals = self._geometries(link, "visual")
             collisions = self._geometries(link, "collision")
             inertial = self._checked_inertial(link, visuals + collisions)
@@ -278,17 +294,15 @@ class UrdfReader:
             for g in visuals:
                 self._add_geom(body, g, pose, visual=True)
             for g in collisions:
-                self._add_geom(body, g, pose, visual=False, group=_COLLISION_GROUP if has_visual else 0)
-            missing_visual = any(v.geometry.mesh is not None for v in self.links[link].visuals) and \
-                len(visuals) < len(self.links[link].visuals)
-            missing_collision = len(collisions) < len(self.links[link].collisions)
-            if missing_visual and not visuals:
+                self._add_geom(body, g, pose, visual=False, group=collision_group)
+            lost_collision = bool(element.collisions) and not collisions  # all its meshes are missing
+            needs_shape = not element.collisions and inertial.mass >= _PRIMITIVE_MASS_FRACTION * self.total_mass
+            if element.visuals and not visuals:
                 self._add_primitive(body, link, pose, inertial, visual=True)
-            if (missing_collision and not collisions) or (
-                    not collisions and not missing_collision and inertial.mass >= _PRIMITIVE_MASS_FRACTION * self.total_mass):
-                if not missing_collision:
+            if lost_collision or needs_shape:
+                if needs_shape:
                     self.fitted_links.append(link)
-                self._add_primitive(body, link, pose, inertial, visual=False, group=_COLLISION_GROUP if has_visual else 0)
+                self._add_primitive(body, link, pose, inertial, visual=False, group=collision_group)
             if link != name:
                 body.add_site(name=link, pos=pose[:3, 3], quat=_quat(pose[:3, :3]))
         self._set_inertial(body, combine(parts), moving=group.joint is not None)
@@ -332,7 +346,8 @@ class UrdfReader:
             self._mesh_assets[key] = name
         return self._mesh_assets[key]
 
-    def _add_geom(self, body: mujoco.MjsBody, g: _Geometry, link_pose: np.ndarray, visual: bool, group: int = 0) -> None:
+    def _add_geom(self, body: mujoco.MjsBody, g: _Geometry, link_pose: np.ndarray, visual: bool,
+                  group: int = 0) -> None:
         pose = link_pose @ g.pose
         types = {"box": mujoco.mjtGeom.mjGEOM_BOX, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
                  "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "mesh": mujoco.mjtGeom.mjGEOM_MESH}
