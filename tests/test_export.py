@@ -379,6 +379,15 @@ def test_metadata_is_stored_in_every_format(nao: Robot, op2: Robot, tmp_path: Pa
             assert "fit_error_deg" in meta and "safety" in meta
 
 
+def test_plan_is_bound_to_its_format_and_robot(nao: Robot, op2: Robot, tmp_path: Path) -> None:
+    plan = plan_export(nao, smooth_dance(nao, 2.0, 1, 0.2, 0.5), "naoqi")
+    with pytest.raises(ExportError):
+        write_dance(tmp_path / "d.xar", nao, plan)
+    with pytest.raises(ExportError):
+        write_dance(tmp_path / "d.json", op2, plan)
+    assert not list(tmp_path.iterdir())
+
+
 def test_read_dance_without_robot_uses_the_file(nao: Robot, tmp_path: Path) -> None:
     dense = smooth_dance(nao, 2.0, 1, 0.2, 0.5)
     for fmt in ("naoqi", "choregraphe", "csv", "ros"):

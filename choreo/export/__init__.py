@@ -104,8 +104,9 @@ def write_dance(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan, f
     """
     path = Path(path)
     name = format_for(path, format)
-    if isinstance(trajectory, ExportPlan) and trajectory.format != name:
-        raise ExportError(f"the plan is for format {trajectory.format}, not {name}")
+    if isinstance(trajectory, ExportPlan) and (trajectory.format != name or trajectory.robot != robot.name):
+        raise ExportError(f"the plan is for format {trajectory.format} on robot {trajectory.robot}, "
+                          f"not {name} on {robot.name}; plan it again with plan_export")
     if name == "naoqi":
         return write_naoqi(path, robot, trajectory, metadata, force)
     if name == "choregraphe":

@@ -23,6 +23,7 @@ from choreo.safety import coupled_source, require_safe
 from choreo.trajectory import Trajectory
 
 #: Standard metadata keys written into every file (where the format has room for them).
+_MAX_ARRAY_ITEMS = 64
 STANDARD_KEYS = ("completion_ratio", "verified", "repaired", "seed", "choreo_version", "robot",
                  "song_sha256", "song_path")
 
@@ -106,6 +107,8 @@ def file_metadata(robot: Robot, plan: ExportPlan, metadata: dict[str, Any] | Non
     """The metadata stored in the file: the dance's own, then ``metadata``, then choreo's fields."""
     meta: dict[str, Any] = {}
     for key, value in {**plan.dense.metadata, **(metadata or {})}.items():
+        if isinstance(value, np.ndarray) and value.size > _MAX_ARRAY_ITEMS:
+            continue  # per-frame data (features, labels) does not belong in a robot file
         meta[str(key)] = to_jsonable(value)
     meta["choreo_version"] = choreo.__version__
     meta["robot"] = robot.name
