@@ -238,6 +238,94 @@ def test_mapping_names_real_bodies_and_sites(imported, home):
     assert load_robot("nao_nomesh").config.mapping["left_thigh"] == ("LThigh", "LTibia")
 
 
+def _limb(name: str, y: float, kind: str) -> str:
+    """One arm or leg of :func:`plain_humanoid` (composite bodies: 2-3 hinges in one body)."""
+    if kind == "arm":
+        return f"""
+          <body name="{name}_shoulder" pos="0 {y} 0.2">
+            <joint name="{name}_pitch" axis="0 1 0"/><joint name="{name}_roll" axis="1 0 0"/>
+            <geom fromto="0 0 0 0 0 -0.22"/>
+            <body name="{name}_elbow" pos="0 0 -0.25">
+              <joint name="{name}_bend" axis="0 1 0"/><geom fromto="0 0 0 0 0 -0.22" size="0.025"/>
+            </body>
+          </body>"""
+    return f"""
+      <body name="{name}_hip" pos="0 {y} -0.06">
+        <joint name="{name}_hip_yaw" axis="0 0 1"/><joint name="{name}_hip_roll" axis="1 0 0"/>
+        <joint name="{name}_hip_pitch" axis="0 1 0"/>
+        <geom fromto="0 0 0 0 0 -0.32" size="0.045"/>
+        <body name="{name}_knee" pos="0 0 -0.35">
+          <joint name="{name}_knee" axis="0 1 0" range="0 2.2"/><geom fromto="0 0 0 0 0 -0.3" size="0.04"/>
+          <body name="{name}_foot" pos="0 0 -0.33">
+            <joint name="{name}_ankle_pitch" axis="0 1 0"/><joint name="{name}_ankle_roll" axis="1 0 0"/>
+            <geom type="box" size="0.11 0.05 0.02" pos="0.04 0 -0.03"/>
+          </body>
+        </body>
+      </body>"""
+
+
+def plain_humanoid(a_side: int) -> str:
+    """A capsule humanoid of our own: pelvis root, a 3-joint spine, limbs named "a"/"b" (no left/right in
+    any name); limb "a" is at y = +a_side."""
+    return f"""<mujoco model="plain">
+  <default><geom type="capsule" size="0.03" density="800"/><joint range="-1.5 1.5"/></default>
+  <worldbody>
+    <body name="pelvis" pos="0 0 0.8">
+      <geom type="box" size="0.08 0.12 0.05"/>
+      <body name="waist" pos="0 0 0.07">
+        <joint name="waist_yaw" axis="0 0 1"/><joint name="waist_pitch" axis="0 1 0"/>
+        <geom fromto="0 0 0 0 0 0.1"/>
+        <body name="chest" pos="0 0 0.12">
+          <joint name="chest_roll" axis="1 0 0" range="-0.3 0.3"/>
+          <geom type="box" size="0.08 0.14 0.12" pos="0 0 0.12"/>
+          <body name="neck" pos="0 0 0.26">
+            <joint name="neck_yaw" axis="0 0 1"/><joint name="neck_pitch" axis="0 1 0"/>
+            <geom type="sphere" size="0.09" pos="0 0 0.1"/>
+          </body>{_limb("arm_a", 0.18 * a_side, "arm")}{_limb("arm_b", -0.18 * a_side, "arm")}
+        </body>
+      </body>{_limb("leg_a", 0.08 * a_side, "leg")}{_limb("leg_b", -0.08 * a_side, "leg")}
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("a_side", [1, -1])
+def test_sides_from_geometry_spine_and_composite_joints(home, tmp_path, a_side):
+    (tmp_path / "plain.xml").write_text(plain_humanoid(a_side))
+    result = import_robot(tmp_path / "plain.xml", name=f"plain{a_side}")
+    left, right = ("a", "b") if a_side > 0 else ("b", "a")
+    leg = ["hip_yaw", "hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll"]
+    assert result.chains == {
+        "head": ["neck_yaw", "neck_pitch"],
+        "spine": ["waist_yaw", "waist_pitch", "chest_roll"],
+        "left_arm": [f"arm_{left}_pitch", f"arm_{left}_roll", f"arm_{left}_bend"],
+        "right_arm": [f"arm_{right}_pitch", f"arm_{right}_roll", f"arm_{right}_bend"],
+        "left_leg": [f"leg_{left}_{j}" for j in leg],
+        "right_leg": [f"leg_{right}_{j}" for j in leg],
+    }
+    assert result.stands
+    mapping = load_robot(f"plain{a_side}").config.mapping
+    assert mapping["left_thigh"] == (f"leg_{left}_hip", f"leg_{left}_knee")
+    assert mapping["right_upper_arm"] == (f"arm_{right}_shoulder", f"arm_{right}_elbow")
+    assert mapping["head"] == ("neck", "choreo_head_top")
+
+
+def test_robot_that_fails_the_stand_test_is_installed_with_stands_false(home, tmp_path, capsys):
+    (tmp_path / "plain.xml").write_text(plain_humanoid(1))
+    (tmp_path / "squat.toml").write_text("[stand]\nleg_a_knee = 2.0\nleg_b_knee = 2.0\n")  # sits down backwards
+    rc = main(["add-robot", str(tmp_path / "plain.xml"), "--name", "squatter", "--mapping", str(tmp_path / "squat.toml"),
+               "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["stands"] is False and out["fall_time_s"] < 10.0
+    assert any("stand test" in w for w in out["warnings"])
+    data = _toml(home, "squatter")
+    assert data["import"]["stands"] is False and data["import"]["stand_test"]["fell"] is True
+    assert data["stand"]["leg_a_knee"] == pytest.approx(2.0)
+    assert load_robot("squatter").dof == 23
+
+
 # --- the stand search and the stand test -----------------------------------------------------------
 def test_stand_test_detects_a_fall(imported):
     robot = load_robot("nao_nomesh")
