@@ -265,12 +265,12 @@ def check_safe(
 
     Checks: every robot joint present; finite values; first time >= ``first_time_s``; times
     strictly increasing (and at least ``min_spacing_s`` apart, if given); angles at least
-    ``margin_rad`` inside the limits (:func:`margin_bounds`: the stand pose is always allowed); speed between consecutive frames within
-    ``robot.velocity_limit``, including the move from the start pose (``start_pose``, default the
-    stand pose) at 0 s to the first frame when ``from_stand`` (``velocity_limit`` (J,) overrides
-    the robot's nominal limit); acceleration within
-    :func:`acceleration_limit` if ``acceleration``; coupled joint columns, when present, equal to
-    their source. At most one message per joint and kind.
+    ``margin_rad`` inside the limits (:func:`margin_bounds`: the stand pose is always allowed);
+    speed between consecutive frames within ``robot.velocity_limit`` (or ``velocity_limit`` (J,)),
+    including the move from the start pose (``start_pose``, default the stand pose) at 0 s to the
+    first frame when ``from_stand``; acceleration within :func:`acceleration_limit` if
+    ``acceleration``; coupled joint columns, when present, equal to their source. At most one
+    message per joint and kind.
     """
     problems: list[str] = []
     names = trajectory.joint_names

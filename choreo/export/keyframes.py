@@ -94,7 +94,7 @@ class Keyframes:
 # --- fitting ------------------------------------------------------------------------------------
 def key_grid(end_s: float, period_s: float, first_time_s: float = FIRST_KEY_TIME_S,
              first_index: int | None = None) -> np.ndarray:
-    """Grid times ``k * period_s`` (M,) from the first at or after ``first_time_s`` to the first at or after ``end_s``."""
+    """Grid times ``k * period_s`` (M,), from the first >= ``first_time_s`` to the first >= ``end_s``."""
     k0 = int(math.ceil(first_time_s / period_s - _EPS)) if first_index is None else int(first_index)
     k1 = max(k0, int(math.ceil(end_s / period_s - _EPS)))
     return np.arange(k0, k1 + 1) * period_s

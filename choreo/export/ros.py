@@ -101,8 +101,8 @@ def read_ros(path: Path, robot: Robot) -> Trajectory:
         raise TrajectoryError(f"{path} is not a JointTrajectory (needs joint_names and points)")
     try:
         names = [str(n) for n in doc["joint_names"]]
-        times = np.array([float(p["time_from_start"].get("sec", 0)) + 1e-9 * float(p["time_from_start"].get("nanosec", 0))
-                          for p in doc["points"]])
+        stamps = [p["time_from_start"] for p in doc["points"]]
+        times = np.array([float(s.get("sec", 0)) + 1e-9 * float(s.get("nanosec", 0)) for s in stamps])
         positions = np.array([[float(x) for x in p["positions"]] for p in doc["points"]], dtype=np.float64)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise TrajectoryError(f"{path}: malformed JointTrajectory points ({exc})") from None
