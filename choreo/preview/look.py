@@ -32,9 +32,11 @@ class Quality:
 
 QUALITIES = {
     "fast": Quality("fast", shadows=False, reflections=False, multisamples=0, sky=False, checker=False),
-    "high": Quality("high", shadows=True, reflections=True, multisamples=4, sky=True, checker=True),
+    "high": Quality("high", shadows=True, reflections=False, multisamples=4, sky=True, checker=False),
 }
 DEFAULT_QUALITY = "fast"
+FLOOR_SEGMENTS = 48
+"""Floor mesh pieces along each side (MuJoCo lights per vertex)."""
 HIDDEN_GROUP = 5
 """Geom group not drawn by default (MuJoCo shows groups 0-2)."""
 
@@ -60,17 +62,21 @@ def render_model(robot: Robot, width: int, height: int, look: Quality) -> mujoco
                          builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.42, 0.50, 0.60],
                          rgb2=[0.05, 0.06, 0.08], width=256, height=1536)
         spec.visual.rgba.haze = [0.30, 0.36, 0.44, 1.0]
+    for light in spec.lights:  # only our spotlight casts shadows: one shadow, sharp, and half the cost
+        light.castshadow = False
     key = spec.worldbody.add_light(name="choreo_key_light", pos=[2.0, -1.5, 3.0], dir=[-2.0, 1.5, -3.0],
-                                   type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=look.shadows)
-    key.diffuse = [0.5, 0.5, 0.5]
+                                   type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)
+    key.diffuse = [0.5, 0.5, 0.5] if not look.shadows else [0.25, 0.25, 0.25]
     key.specular = [0.2, 0.2, 0.2]
+    if look.shadows:
+        _shadow_light(spec, robot.height_m)
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
     spec.visual.headlight.specular = [0.1, 0.1, 0.1]
     spec.visual.global_.offwidth = int(width)
     spec.visual.global_.offheight = int(height)
     spec.visual.quality.offsamples = int(look.multisamples)
-    spec.visual.quality.shadowsize = 2048
+    spec.visual.quality.shadowsize = 1024  # the spotlight cone is narrow: 1024 px is sharp enough
     spec.visual.map.zfar = 60.0
     try:
         model = spec.compile()
@@ -79,6 +85,17 @@ def render_model(robot: Robot, width: int, height: int, look: Quality) -> mujoco
     if model.nq != robot.mj_model.nq:
         raise RobotConfigError(f"robot {robot.name}: render model has nq {model.nq}, simulation {robot.mj_model.nq}")
     return model
+
+
+def _shadow_light(spec: mujoco.MjSpec, height_m: float) -> None:
+    """A spotlight that follows the robot (its centre of mass) and casts the only shadow."""
+    root = spec.worldbody.bodies[0]
+    offset = np.array([0.5, -1.5, 2.4]) * height_m * 2.0  # front right, high: the shadow falls to the left
+    light = root.add_light(name="choreo_shadow_light", pos=offset.tolist(), dir=(-offset).tolist(),
+                           type=mujoco.mjtLightType.mjLIGHT_SPOT, castshadow=True, cutoff=25.0, exponent=2.0,
+                           mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM)
+    light.diffuse = [0.45, 0.45, 0.45]
+    light.specular = [0.2, 0.2, 0.2]
 
 
 def _checker_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, look: Quality) -> None:
@@ -96,27 +113,40 @@ def _checker_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, look
 def _grid_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, half: float) -> None:
     """A finite floor (``2 half`` m square) with grid lines every ``cell`` m, as two meshes.
 
-    Mesa's software renderer pays mostly per draw call and per textured pixel: one quad and one
+    Mesa's software renderer pays mostly per draw call and per textured pixel: one floor mesh and one
     mesh holding every grid line cost about as much as a bare floor (docs/performance.md), while
-    one box per line or a texture would cost several milliseconds a frame.
+    one box per line or a texture would cost several milliseconds a frame. Both meshes are
+    subdivided into :data:`FLOOR_SEGMENTS` pieces a side because MuJoCo lights per vertex: a spotlight
+    must find vertices inside its cone to light the floor.
     """
     floor.group = HIDDEN_GROUP  # the physics floor stays; its look is replaced by the meshes below
-    quad = np.array([[-half, -half, 0.0], [half, -half, 0.0], [half, half, 0.0], [-half, half, 0.0]])
-    _add_flat_mesh(spec, "choreo_floor_look", quad, np.array([[0, 1, 2], [0, 2, 3]]), z=0.0,
+    edges = np.linspace(-half, half, FLOOR_SEGMENTS + 1)
+    xs, ys = np.meshgrid(edges, edges, indexing="ij")
+    quad = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
+    _add_flat_mesh(spec, "choreo_floor_look", quad, _grid_faces(FLOOR_SEGMENTS, FLOOR_SEGMENTS), z=0.0,
                    rgba=[0.20, 0.22, 0.25, 1.0])
     ks = np.arange(-np.floor(half / cell), np.floor(half / cell) + 1) * cell
     width = max(0.0025, cell / 80.0)
     vertices, faces = [], []
+    strip = _grid_faces(FLOOR_SEGMENTS, 1)
     for k in ks:
-        for corners in (
-            [[-half, k - width], [half, k - width], [half, k + width], [-half, k + width]],
-            [[k - width, -half], [k + width, -half], [k + width, half], [k - width, half]],
-        ):
-            base = len(vertices)
-            vertices.extend([x, y, 0.0] for x, y in corners)
-            faces.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]])
-    _add_flat_mesh(spec, "choreo_floor_grid", np.array(vertices), np.array(faces), z=0.0008,
+        for along_x in (True, False):
+            across = np.array([k - width, k + width])
+            a, b = np.meshgrid(edges, across, indexing="ij")  # (segments + 1, 2)
+            xy = np.stack([a.ravel(), b.ravel()], axis=1) if along_x else np.stack([b.ravel(), a.ravel()], axis=1)
+            order = strip if along_x else strip[:, ::-1]  # keep every face's normal pointing up
+            faces.append(order + sum(len(v) for v in vertices))
+            vertices.append(np.hstack([xy, np.zeros((len(xy), 1))]))
+    _add_flat_mesh(spec, "choreo_floor_grid", np.vstack(vertices), np.vstack(faces), z=0.0008,
                    rgba=[0.34, 0.36, 0.40, 1.0])
+
+
+def _grid_faces(nx: int, ny: int) -> np.ndarray:
+    """Triangles (2 nx ny, 3) of an (nx + 1) x (ny + 1) vertex grid (row-major over x), normals up."""
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    v00 = (i * (ny + 1) + j).ravel()
+    v10, v01, v11 = v00 + ny + 1, v00 + 1, v00 + ny + 2
+    return np.concatenate([np.stack([v00, v10, v11], axis=1), np.stack([v00, v11, v01], axis=1)])
 
 
 def _add_flat_mesh(spec: mujoco.MjSpec, name: str, vertices: np.ndarray, faces: np.ndarray, z: float,
