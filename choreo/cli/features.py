@@ -7,7 +7,6 @@ from pathlib import Path
 import typer
 
 from choreo.cli.app import app, console, emit_json
-from choreo.features import features_for_file
 from choreo.fileio import check_output_path
 
 
@@ -20,6 +19,8 @@ def features_command(
     no_cache: bool = typer.Option(False, "--no-cache", help="Analyse again even if the song is in the cache."),
 ) -> None:
     """Extract the 18 music features (100 frames/s), tempo and beats of a song."""
+    from choreo.features import features_for_file  # lazy: keeps every other command's start-up fast
+
     if out is not None:
         if out.suffix.lower() != ".npz":
             out = out.with_name(out.name + ".npz")
