@@ -1,0 +1,44 @@
+"""``choreo dance``: a verified, safe dance for a song, exported for the robot."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from choreo.cli.app import app, console, emit_json
+from choreo.pipeline import make_dance
+from choreo.robot import load_robot
+
+
+@app.command("dance")
+def dance_command(
+    song: Path = typer.Argument(..., help="The song (mp3, wav, flac, ogg, m4a)."),
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    export: Path = typer.Option(..., "--export", "-o", help="Output file; the extension picks the format."),
+    format: str = typer.Option(None, "--format", "-f", help="naoqi, choregraphe, op2, csv, ros or choreo."),
+    checkpoint: Path = typer.Option(None, "--checkpoint", help="Model checkpoint (default: the robot's)."),
+    seed: int = typer.Option(0, "--seed", help="Random seed, recorded in the file."),
+    force: bool = typer.Option(False, "--force", help="Overwrite the output; export even if unverified."),
+    json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Print the time of each stage."),
+) -> None:
+    """Generate a dance for SONG, check it in MuJoCo (repairing it if it falls) and export it."""
+    bot = load_robot(robot)
+    quiet = json_out
+    report = make_dance(song, bot, export, format=format, checkpoint=checkpoint, seed=seed, force=force,
+                        progress=None if quiet else (lambda msg: console.print(f"[dim]{msg}…[/dim]")))
+    if json_out:
+        emit_json(report.to_dict())
+        return
+    status = "[green]verified[/green]" if report.verified else "[red]UNVERIFIED (--force)[/red]"
+    fixed = ", repaired" if report.repaired else ""
+    console.print(f"{report.output}: {report.format}, {report.keys} keys, {report.duration_s:.1f} s, "
+                  f"completion {100 * report.completion_ratio:.1f} %, {status}{fixed}")
+    if "start_page" in report.extra:
+        console.print(f"OP2 motion starts on page {report.extra['start_page']}")
+    if verbose:
+        total = sum(report.timings_s.values())
+        for stage, seconds in report.timings_s.items():
+            console.print(f"  {stage:<13} {seconds:7.3f} s")
+        console.print(f"  {'total':<13} {total:7.3f} s")
