@@ -13,6 +13,7 @@ from choreo.cli import play as _play  # noqa: F401
 from choreo.cli import dancer as _dancer  # noqa: F401
 from choreo.cli import add_robot as _add_robot  # noqa: F401
 from choreo.cli import learn as _learn  # noqa: F401
+from choreo.cli import dance as _dance  # noqa: F401
 from choreo.cli.app import app, state
 from choreo.errors import ChoreoError
 
