@@ -112,6 +112,17 @@ def test_tang_left_and_right_follow_the_body(r8, shared):
     assert frame0[0, 0] > 0.9 and np.allclose(r8.joint("pelvis")[0, :2], 0.0, atol=1e-9)
 
 
+def test_tang_left_handed_reading_mirrors_the_dance(shared, tmp_path):
+    folder, _ = small_tang(shared, tmp_path, frames=100)
+    right, left = load_tang(folder), load_tang(folder, handedness="left")
+    assert right.metadata["repairs"]["side_a"] == "right" and left.metadata["repairs"]["side_a"] == "left"
+    # mirror images: the dancer's left in one reading is the right in the other, at the same heights
+    swap = [JOINTS.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")) for n in JOINTS]
+    np.testing.assert_allclose(right.positions[:, swap, 2], left.positions[..., 2], atol=1e-9)
+    dr, dl = right.directions_in(right.torso_frame()), left.directions_in(left.torso_frame())
+    np.testing.assert_allclose(dr["left_upper_arm"] * [1, -1, 1], dl["right_upper_arm"], atol=1e-9)
+
+
 @pytest.mark.parametrize("breakage", ["missing", "nan", "shape", "config"])
 def test_tang_bad_input_raises_motion_error(shared, tmp_path, breakage):
     folder, data = small_tang(shared, tmp_path, frames=20)

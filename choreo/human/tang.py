@@ -125,10 +125,21 @@ def find_audio(folder: Path) -> Path | None:
     return next((Path(folder) / n for n in AUDIO_NAMES if (Path(folder) / n).is_file()), None)
 
 
-def file_to_world(points_cm: np.ndarray) -> np.ndarray:
-    """Tang axes (x, y up, z) in cm -> choreo world (x, y, z up) in m, read as right-handed."""
+HANDEDNESS = "right"  # how the file's axes are read; docs/retargeting.md gives the evidence
+
+
+def file_to_world(points_cm: np.ndarray, handedness: str = HANDEDNESS) -> np.ndarray:
+    """Tang axes (x, y up, z) in cm -> choreo world (x, y, z up) in m.
+
+    ``handedness="right"`` reads the file as a right-handed frame (a rotation: (x, -z, y));
+    ``"left"`` as a left-handed one such as Unity's (a reflection: (x, z, y)), which mirrors the dance.
+    """
     p = np.asarray(points_cm, dtype=np.float64) / 100.0
-    return np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)
+    if handedness == "right":
+        return np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)
+    if handedness == "left":
+        return np.stack([p[..., 0], p[..., 2], p[..., 1]], axis=-1)
+    raise MotionError(f"handedness must be 'right' or 'left', not {handedness!r}")
 
 
 def frozen_frames(points: np.ndarray) -> np.ndarray:
@@ -201,7 +212,7 @@ def floor_height(points: np.ndarray, fps: float = TANG_FPS) -> np.ndarray:
     return uniform_filter1d(low, size=window, mode="nearest")
 
 
-def load_tang(folder: Path) -> HumanMotion:
+def load_tang(folder: Path, handedness: str = HANDEDNESS) -> HumanMotion:
     """Read one ``DANCE_*`` folder into a :class:`HumanMotion` at 100 fps (quirks repaired).
 
     ``start_s = start_position / 25``; ``audio_path`` is the folder's ``audio.mp3`` (None if absent).
@@ -210,7 +221,7 @@ def load_tang(folder: Path) -> HumanMotion:
     folder = Path(folder)
     raw_cm, start, audio = read_tang_raw(folder)
     frozen = frozen_frames(raw_cm)
-    points = file_to_world(raw_cm)
+    points = file_to_world(raw_cm, handedness)
     missing = np.zeros(points.shape[:2], dtype=bool)
     missing[frozen] = True
     points = fill_missing(points, missing)
@@ -252,7 +263,7 @@ def load_tang(folder: Path) -> HumanMotion:
         audio_path=audio,
         source=str(folder),
         estimated=estimated,
-        metadata={"format": "tang2018", "name": folder.name, "source_fps": TANG_FPS,
+        metadata={"format": "tang2018", "name": folder.name, "source_fps": TANG_FPS, "handedness": handedness,
                   "source_frames": int(raw_cm.shape[0]), "start_position": start, "repairs": repairs.to_dict()},
     )
 
