@@ -11,8 +11,10 @@ the whole trajectory by projected Gauss-Newton with
 * across frames: a velocity and an acceleration penalty (:mod:`choreo.retarget.smoothing`),
 * joint limits: box constraints (clamping, with the joints at a limit pinned in the next step).
 
-The solve starts from the stand pose in every frame, first on every ``coarse_step``-th frame,
-then on all frames. Balance is **not** considered: this is the paper's "Direct" baseline.
+The solve starts on every ``restart_step``-th frame from several start poses (the stand pose and
+fixed random ones), keeps one solution branch per joint group with a Viterbi pass, refines it on
+every ``coarse_step``-th frame and then on all frames. Balance is **not** considered: this is the
+paper's "Direct" baseline. docs/retargeting.md explains each choice with measurements.
 """
 
 from __future__ import annotations
@@ -29,10 +31,9 @@ from choreo.retarget.smoothing import smoothed_step, temporal_diagonals
 from choreo.robot.model import Robot
 from choreo.trajectory import Trajectory
 
-
 #: Default weight per segment kind. Distal segments weigh less: when a joint limit stops the
 #: robot (NAO's elbow bends 88 deg, a dancer's up to 150 deg), the upper arm keeps its direction
-#: instead of both segments sharing the error (docs/retargeting.md, "weights").
+#: instead of both segments sharing the error (docs/retargeting.md, "Weights").
 DEFAULT_WEIGHTS = {"upper_arm": 1.0, "thigh": 1.0, "torso": 1.0, "head": 1.0,
                    "forearm": 0.3, "shin": 0.5, "foot": 0.3}
 
@@ -143,8 +144,7 @@ class Retargeter:
 
     def _world_up_in_root(self) -> np.ndarray:
         """World z in the root body frame, in the stand pose (MuJoCo)."""
-        m, d = self.robot.mj_model, self.robot.stand_data
-        rot = d.xmat[1].reshape(3, 3)  # body 1: the root body under <worldbody>
+        rot = self.robot.stand_data.xmat[1].reshape(3, 3)  # body 1: the root body under <worldbody>
         return rot.T @ np.array([0.0, 0.0, 1.0])
 
     def human_frame(self, human: HumanMotion) -> np.ndarray:
