@@ -16,7 +16,9 @@ from choreo.cli.main import main as cli_main
 from choreo.errors import RenderError
 from choreo.preview import PreviewOptions, render_still, render_video
 from choreo.preview import gl
+from choreo.preview.camera import camera_path
 from choreo.preview.motion import kinematic_poses, physics_poses
+from choreo.preview.overlay import Overlay, Patch
 from choreo.robot import load_robot
 from choreo.trajectory import Trajectory
 
@@ -195,6 +197,38 @@ def test_human_panel_beside_the_robot(work, nao, shared):
     left_limbs = (np.abs(panel - np.array([90, 170, 255])).max(axis=2) < 30).sum()
     right_limbs = (np.abs(panel - np.array([255, 140, 70])).max(axis=2) < 30).sum()
     assert left_limbs > 30 and right_limbs > 30
+
+
+# --- pure pieces ---------------------------------------------------------------------------------
+def test_camera_frames_the_robot_and_tracks_only_the_floor_position():
+    times = np.arange(90) / 30.0
+    root = np.stack([np.linspace(0.0, 2.0, 90), np.zeros(90)], axis=1)  # walks 2 m along x
+    track = camera_path("track", times, root, 0.6, 45.0, 16 / 9)
+    front = camera_path("front", times, root, 0.6, 45.0, 16 / 9)
+    assert np.allclose(front.lookat, front.lookat[0]) and track.lookat[-1, 0] > 1.5
+    assert np.allclose(track.lookat[:, 2], 0.3)  # never the robot's height
+    orbit = camera_path("orbit", times, root, 0.6, 45.0, 16 / 9, orbit_period_s=3.0)
+    assert orbit.azimuth[-1] - orbit.azimuth[0] == pytest.approx(360.0 * 89 / 90)
+    # the visible height at the robot is 1/FILL times the robot's height
+    visible = 2 * track.distance * np.tan(np.radians(22.5))
+    assert visible == pytest.approx(0.6 / 0.62, rel=1e-6)
+
+
+def test_beat_indicator_flashes_on_beats():
+    overlay = Overlay(320, 240, 4.0, "robot", beat_times=np.array([1.0, 2.0]))
+    assert overlay.beat_level(0.5) == 0.0
+    assert overlay.beat_level(1.0) == pytest.approx(1.0)
+    assert 0.0 < overlay.beat_level(1.2) < 0.3
+    assert Overlay(320, 240, 4.0, "robot").beat_level(1.0) == 0.0
+
+
+def test_patch_blend_is_alpha_compositing():
+    image = Image.new("RGBA", (4, 2), (200, 100, 0, 128))
+    frame = np.full((3, 6, 3), 50, np.uint8)
+    Patch.from_image(image).blend(frame, 4, 2)  # partly outside: clipped to 2 x 1 pixels
+    expected = np.round((np.array([200, 100, 0]) * 128 + 50 * 127) / 255)
+    assert np.array_equal(frame[2, 4:], np.tile(expected, (2, 1)))
+    assert (frame[:2] == 50).all() and (frame[:, :4] == 50).all()
 
 
 # --- the command line ----------------------------------------------------------------------------

@@ -1,9 +1,9 @@
 """The look of a preview: the robot's simulation scene dressed for the camera, and render quality.
 
 The render model is :func:`choreo.robot.scene.build_spec` (the very scene the physics runs) plus
-things that only change pixels: a checker floor (so drift is visible), a gradient sky, a key light
-and an off-screen buffer of the video's size. It adds no bodies or joints, so its ``qpos`` is the
-simulation's.
+things that only change pixels: a floor with grid lines (so drift is visible), a key light, for
+``high`` quality a gradient sky and a spotlight that casts the robot's shadow, and an off-screen
+buffer of the video's size. It adds no bodies or joints, so its ``qpos`` is the simulation's.
 """
 
 from __future__ import annotations
@@ -20,19 +20,18 @@ from choreo.robot.scene import FLOOR_NAME, build_spec
 
 @dataclass(frozen=True)
 class Quality:
-    """Render settings. Shadows, reflections and multisampling cost most with Mesa's software GL."""
+    """Render settings. Shadows, reflections, multisampling and textures cost most with Mesa's software GL."""
 
     name: str
     shadows: bool
     reflections: bool
     multisamples: int
     sky: bool  # gradient skybox (else a dark background)
-    checker: bool  # textured checker floor to the horizon (else a finite floor with grid lines)
 
 
 QUALITIES = {
-    "fast": Quality("fast", shadows=False, reflections=False, multisamples=0, sky=False, checker=False),
-    "high": Quality("high", shadows=True, reflections=False, multisamples=4, sky=True, checker=False),
+    "fast": Quality("fast", shadows=False, reflections=False, multisamples=0, sky=False),
+    "high": Quality("high", shadows=True, reflections=False, multisamples=4, sky=True),
 }
 DEFAULT_QUALITY = "fast"
 FLOOR_SEGMENTS = 48
@@ -53,10 +52,7 @@ def render_model(robot: Robot, width: int, height: int, look: Quality) -> mujoco
     cell = max(0.05, round(0.7 * robot.height_m, 2))  # floor square (m), about 2/3 of the robot's height
     floor = spec.geom(FLOOR_NAME)
     if floor is not None:
-        if look.checker:
-            _checker_floor(spec, floor, cell, look)
-        else:
-            _grid_floor(spec, floor, cell, half=max(3.0, 8.0 * robot.height_m))
+        _grid_floor(spec, floor, cell, half=max(3.0, 8.0 * robot.height_m))
     if look.sky:
         spec.add_texture(name="choreo_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
                          builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.42, 0.50, 0.60],
@@ -96,18 +92,6 @@ def _shadow_light(spec: mujoco.MjSpec, height_m: float) -> None:
                            mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM)
     light.diffuse = [0.45, 0.45, 0.45]
     light.specular = [0.2, 0.2, 0.2]
-
-
-def _checker_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, look: Quality) -> None:
-    """An infinite floor with a checker texture (squares of ``cell`` m)."""
-    spec.add_texture(name="choreo_checker", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                     builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, rgb1=[0.30, 0.33, 0.37], rgb2=[0.22, 0.24, 0.28],
-                     mark=mujoco.mjtMark.mjMARK_EDGE, markrgb=[0.55, 0.58, 0.62], width=256, height=256)
-    material = spec.add_material(name="choreo_floor_material", texrepeat=[1.0 / (2 * cell)] * 2, texuniform=True,
-                                 reflectance=0.15 if look.reflections else 0.0)
-    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "choreo_checker"
-    floor.material = "choreo_floor_material"
-    floor.rgba = [1.0, 1.0, 1.0, 1.0]
 
 
 def _grid_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, half: float) -> None:
