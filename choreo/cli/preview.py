@@ -66,7 +66,7 @@ def preview_command(
     png: Path | None = typer.Option(None, "--png", help="Write one frame as PNG instead of a video."),
     at: float | None = typer.Option(None, "--at", help="Time (s) of the --png frame (default: mid-dance)."),
     quality: str = typer.Option(
-        "fast", "--quality", help=f"Render quality: {', '.join(QUALITIES)} (high: shadow, sky, antialiasing; ~10x slower)."),
+        "fast", "--quality", help=f"Render quality: {', '.join(QUALITIES)} (high: shadow, sky, antialiasing; slow)."),
     force: bool = typer.Option(False, "--force", help="Overwrite the output if it exists."),
     json_out: bool = typer.Option(False, "--json", help="Print what was written as JSON."),
 ) -> None:

@@ -27,15 +27,14 @@ class Quality:
     reflections: bool
     multisamples: int
     sky: bool  # gradient skybox (else a dark background)
+    slices: int = 28  # MuJoCo's numslices for spheres, capsules, cylinders (numstacks = slices // 2 + 1)
 
 
 QUALITIES = {
-    "fast": Quality("fast", shadows=False, reflections=False, multisamples=0, sky=False),
-    "high": Quality("high", shadows=True, reflections=False, multisamples=4, sky=True),
+    "fast": Quality("fast", shadows=False, reflections=False, multisamples=0, sky=False, slices=18),
+    "high": Quality("high", shadows=True, reflections=False, multisamples=4, sky=True, slices=28),
 }
 DEFAULT_QUALITY = "fast"
-FLOOR_SEGMENTS = 48
-"""Floor mesh pieces along each side (MuJoCo lights per vertex)."""
 HIDDEN_GROUP = 5
 """Geom group not drawn by default (MuJoCo shows groups 0-2)."""
 
@@ -52,7 +51,8 @@ def render_model(robot: Robot, width: int, height: int, look: Quality) -> mujoco
     cell = max(0.05, round(0.7 * robot.height_m, 2))  # floor square (m), about 2/3 of the robot's height
     floor = spec.geom(FLOOR_NAME)
     if floor is not None:
-        _grid_floor(spec, floor, cell, half=max(3.0, 8.0 * robot.height_m))
+        # the spotlight of ``high`` needs floor vertices inside its cone (MuJoCo lights per vertex)
+        _grid_floor(spec, floor, cell, half=max(3.0, 8.0 * robot.height_m), segments=48 if look.shadows else 4)
     if look.sky:
         spec.add_texture(name="choreo_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
                          builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.42, 0.50, 0.60],
@@ -72,6 +72,8 @@ def render_model(robot: Robot, width: int, height: int, look: Quality) -> mujoco
     spec.visual.global_.offwidth = int(width)
     spec.visual.global_.offheight = int(height)
     spec.visual.quality.offsamples = int(look.multisamples)
+    spec.visual.quality.numslices = int(look.slices)
+    spec.visual.quality.numstacks = int(look.slices) // 2 + 1
     spec.visual.quality.shadowsize = 1024  # the spotlight cone is narrow: 1024 px is sharp enough
     spec.visual.map.zfar = 60.0
     try:
@@ -94,25 +96,25 @@ def _shadow_light(spec: mujoco.MjSpec, height_m: float) -> None:
     light.specular = [0.2, 0.2, 0.2]
 
 
-def _grid_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, half: float) -> None:
+def _grid_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, half: float, segments: int) -> None:
     """A finite floor (``2 half`` m square) with grid lines every ``cell`` m, as two meshes.
 
     Mesa's software renderer pays mostly per draw call and per textured pixel: one floor mesh and one
     mesh holding every grid line cost about as much as a bare floor (docs/performance.md), while
     one box per line or a texture would cost several milliseconds a frame. Both meshes are
-    subdivided into :data:`FLOOR_SEGMENTS` pieces a side because MuJoCo lights per vertex: a spotlight
-    must find vertices inside its cone to light the floor.
+    subdivided into ``segments`` pieces a side because MuJoCo lights per vertex: a spotlight must
+    find vertices inside its cone to light the floor.
     """
     floor.group = HIDDEN_GROUP  # the physics floor stays; its look is replaced by the meshes below
-    edges = np.linspace(-half, half, FLOOR_SEGMENTS + 1)
+    edges = np.linspace(-half, half, segments + 1)
     xs, ys = np.meshgrid(edges, edges, indexing="ij")
     quad = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
-    _add_flat_mesh(spec, "choreo_floor_look", quad, _grid_faces(FLOOR_SEGMENTS, FLOOR_SEGMENTS), z=0.0,
+    _add_flat_mesh(spec, "choreo_floor_look", quad, _grid_faces(segments, segments), z=0.0,
                    rgba=[0.20, 0.22, 0.25, 1.0])
     ks = np.arange(-np.floor(half / cell), np.floor(half / cell) + 1) * cell
     width = max(0.0025, cell / 80.0)
     vertices, faces = [], []
-    strip = _grid_faces(FLOOR_SEGMENTS, 1)
+    strip = _grid_faces(segments, 1)
     for k in ks:
         for along_x in (True, False):
             across = np.array([k - width, k + width])

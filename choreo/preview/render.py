@@ -129,9 +129,9 @@ def render_video(robot: Robot, trajectory: Trajectory | None, output: Path, opti
     output = check_output_path(Path(output), force)
     if output.suffix.lower() != ".mp4":
         raise ChoreoError(f"{output}: the video is written as MP4; give an output name ending in .mp4")
+    backend = gl.select_backend()  # no headless GL: fail before simulating
     n = _frame_count(trajectory, options.fps)
     plan = _plan(robot, trajectory, np.arange(n) / options.fps, options)
-    backend = gl.select_backend()
     loop_start = time.perf_counter()
     with _FrameMaker(robot, plan, options) as maker, VideoEncoder(
         output, options.width, options.height, options.fps, n, audio=plan.audio, audio_start_s=plan.audio_start_s,
@@ -158,8 +158,8 @@ def render_still(robot: Robot, trajectory: Trajectory | None, output: Path, at_s
         at_s = 0.5 * duration
     if not 0.0 <= at_s <= duration + 1e-9:
         raise ChoreoError(f"--at {at_s:g} s is outside the dance (0 to {duration:.2f} s)")
-    plan = _plan(robot, trajectory, np.array([float(at_s)]), options, video=False)
     backend = gl.select_backend()
+    plan = _plan(robot, trajectory, np.array([float(at_s)]), options, video=False)
     loop_start = time.perf_counter()
     with _FrameMaker(robot, plan, options) as maker:
         frame = np.flipud(maker.frame(0))
