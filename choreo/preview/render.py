@@ -137,12 +137,22 @@ def render_video(robot: Robot, trajectory: Trajectory | None, output: Path, opti
         output, options.width, options.height, options.fps, n, audio=plan.audio, audio_start_s=plan.audio_start_s,
         bottom_up=True,
     ) as encoder:
-        for i in range(n):
-            encoder.write(maker.frame(i))
-            if progress is not None:
-                progress(i + 1, n)
+        _render_frames(maker, encoder, n, progress)
     finished = time.perf_counter()
     return _result(robot, plan, options, output, "video", n, finished - loop_start, finished - started, backend)
+
+
+def _render_frames(maker: _FrameMaker, encoder: VideoEncoder, n: int, progress: Progress | None) -> None:
+    """Render and pipe the frames one by one into one buffer.
+
+    (A writer thread that pipes frame i while frame i + 1 renders was slower here: ffmpeg and
+    Mesa's threads already keep both cores busy.)
+    """
+    buffer = maker.new_buffer()
+    for i in range(n):
+        encoder.write(maker.frame(i, buffer))
+        if progress is not None:
+            progress(i + 1, n)
 
 
 def render_still(robot: Robot, trajectory: Trajectory | None, output: Path, at_s: float | None = None,
@@ -286,9 +296,7 @@ class _FrameMaker:
         self.path = cameras.camera_path(plan.camera, plan.times, plan.qpos[:, :2], robot.height_m,
                                         float(self.model.vis.global_.fovy), aspect, orbit_period_s=orbit_period)
         self.camera = mujoco.MjvCamera()
-        self.frame_buffer = np.zeros((self.height, self.width, 3), dtype=np.uint8)
-        self.upright = self.frame_buffer[::-1]  # the same pixels, top row first
-        self.view_buffer = (self.frame_buffer if plan.human is None
+        self.view_buffer = (None if plan.human is None
                             else np.zeros((self.height, self.view_width, 3), dtype=np.uint8))
         song = plan.song.stem if plan.song is not None else None
         mode = {"physics": "simulated (MuJoCo)", "kinematic": "kinematic poses", "stand": "stand pose"}[plan.mode]
@@ -298,19 +306,26 @@ class _FrameMaker:
         self.renderer = gl.OffscreenRenderer(self.model, self.view_width, self.height)
         apply_flags(self.renderer.scene, look)
 
-    def frame(self, i: int) -> np.ndarray:
-        """Frame ``i`` (height, width, 3) uint8, bottom row first (a buffer reused by the next call)."""
+    def new_buffer(self) -> np.ndarray:
+        return np.zeros((self.height, self.width, 3), dtype=np.uint8)
+
+    def frame(self, i: int, out: np.ndarray | None = None) -> np.ndarray:
+        """Frame ``i`` into ``out`` (height, width, 3) uint8 (default: a new buffer), bottom row first."""
+        out = self.new_buffer() if out is None else out
         self.data.qpos[:] = self.plan.qpos[i]
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
         self.path.apply(self.camera, i)
-        self.renderer.render(self.data, self.camera, self.view_buffer)
+        upright = out[::-1]  # the same pixels, top row first
         t = float(self.plan.times[i])
-        if self.plan.human is not None:
-            self.frame_buffer[:, :self.view_width] = self.view_buffer
-            self.upright[:, self.view_width:] = self.plan.human.render(t)
-        self.overlay.draw(self.upright, t)
-        return self.frame_buffer
+        if self.plan.human is None:
+            self.renderer.render(self.data, self.camera, out)
+        else:
+            self.renderer.render(self.data, self.camera, self.view_buffer)
+            out[:, :self.view_width] = self.view_buffer
+            upright[:, self.view_width:] = self.plan.human.render(t)
+        self.overlay.draw(upright, t)
+        return out
 
     def close(self) -> None:
         self.renderer.close()
