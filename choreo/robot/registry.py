@@ -26,7 +26,8 @@ def robot_dirs() -> list[tuple[Path, bool]]:
     found: list[tuple[Path, bool]] = []
     for base, builtin in ((user_robots_dir(), False), (builtin_robots_dir(), True)):
         if base.is_dir():
-            found.extend((p, builtin) for p in sorted(base.iterdir()) if (p / "robot.toml").is_file())
+            found.extend((p, builtin) for p in sorted(base.iterdir())
+                         if not p.name.startswith(".") and (p / "robot.toml").is_file())
     return found
 
 
