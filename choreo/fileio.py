@@ -37,6 +37,7 @@ def atomic_path(path: Path, suffix: str | None = None) -> Iterator[Path]:
     path = Path(path)
     suffix = path.suffix if suffix is None else suffix
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{suffix}", dir=path.parent or ".")
+    os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600 files; the output gets the usual permissions
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -45,6 +46,12 @@ def atomic_path(path: Path, suffix: str | None = None) -> Iterator[Path]:
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:
@@ -66,6 +73,7 @@ def atomic_dir(path: Path, force: bool = False) -> Iterator[Path]:
         raise OutputExistsError(f"{path} already exists; pass --force to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700 folders
     try:
         yield tmp
         if path.exists():
