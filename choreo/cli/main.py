@@ -23,7 +23,10 @@ def main(argv: list[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     try:
-        app(args=args, standalone_mode=False)
+        code = app(args=args, standalone_mode=False)
+        if code == 130:  # typer turns Ctrl-C into Exit(130) and, not standalone, returns the code
+            sys.stderr.write("error: interrupted\n")
+            return 130
     except ChoreoError as exc:
         if debug or state["debug"]:
             raise
