@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import re
+import signal
 import subprocess
+import sys
+import time
 from pathlib import Path
 
 import imageio_ffmpeg
@@ -184,6 +187,24 @@ def test_interrupted_render_leaves_nothing(work, nao):
         render_video(nao, Trajectory.load(work / "wave.npz"), out, _options(), progress=stop)
     assert not out.exists()
     assert not [p for p in work.iterdir() if p.name.startswith(".interrupted.mp4")]
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_command_and_leaves_no_file(work, nao):
+    dance = work / "long.npz"
+    _dance(nao, 60.0, moves=True).save(dance)
+    out = work / "ctrl_c.mp4"
+    proc = subprocess.Popen([sys.executable, "-m", "choreo", "preview", str(dance), "--robot", "nao", "-o", str(out),
+                             "--size", "640x360"], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 120
+    while not list(work.glob(".ctrl_c.mp4.*")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # wait until frames are being encoded
+    assert proc.poll() is None, "the render ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130 and "error: interrupted" in err
+    assert not out.exists() and not list(work.glob(".ctrl_c.mp4.*"))
 
 
 @pytest.mark.slow
