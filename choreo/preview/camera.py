@@ -1,9 +1,8 @@
 """Camera paths: where MuJoCo's free camera looks at each frame.
 
 Robots are taken to face +x in their MJCF (the ROS REP-103 convention, x forward), so the ``front``
-camera sits on +x looking back
-(azimuth 180 deg) and ``side`` on -y (azimuth 90 deg). ``front`` and ``side`` stay where the robot
-started, so drift and falls show as such; ``track`` follows the robot's root across the floor
+camera sits on +x looking back (azimuth 180 deg) and ``side`` on -y (azimuth 90 deg). ``front`` and
+``side`` stay where the robot started, so drift and falls show as such; ``track`` follows the robot's root across the floor
 (smoothed over :data:`TRACK_SMOOTH_S`) but never its height; ``orbit`` tracks and turns around it.
 """
 
