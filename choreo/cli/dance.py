@@ -7,8 +7,6 @@ from pathlib import Path
 import typer
 
 from choreo.cli.app import app, console, emit_json
-from choreo.pipeline import make_dance
-from choreo.robot import load_robot
 
 
 @app.command("dance")
@@ -24,6 +22,9 @@ def dance_command(
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Print the time of each stage."),
 ) -> None:
     """Generate a dance for SONG, check it in MuJoCo (repairing it if it falls) and export it."""
+    from choreo.pipeline import make_dance
+    from choreo.robot import load_robot
+
     bot = load_robot(robot)
     quiet = json_out
     report = make_dance(song, bot, export, format=format, checkpoint=checkpoint, seed=seed, force=force,

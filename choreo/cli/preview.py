@@ -10,12 +10,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from choreo.cli.app import app, console, emit_json
 from choreo.errors import ChoreoError
-from choreo.export import read_dance
 from choreo.fileio import check_output_path
-from choreo.preview import PreviewOptions, render_still, render_video
 from choreo.preview.camera import CAMERAS
 from choreo.preview.look import QUALITIES
-from choreo.robot import load_robot
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -71,6 +68,10 @@ def preview_command(
     json_out: bool = typer.Option(False, "--json", help="Print what was written as JSON."),
 ) -> None:
     """Render a dance off-screen: by default the simulated robot (a fall shows as a fall), with the song."""
+    from choreo.export import read_dance
+    from choreo.preview import PreviewOptions, render_still, render_video
+    from choreo.robot import load_robot
+
     if (output is None) == (png is None):
         raise ChoreoError("give either -o OUT.mp4 (a video) or --png FILE (one frame)")
     if at is not None and png is None:

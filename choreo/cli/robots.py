@@ -9,9 +9,6 @@ from rich.console import Console
 from rich.table import Table
 
 from choreo.cli.app import app, console, emit_json
-from choreo.export import read_dance
-from choreo.robot import list_robots, load_robot
-from choreo.simulation import simulate as simulate_dance
 
 
 def robot_summary(robot) -> dict:
@@ -30,6 +27,8 @@ def robot_summary(robot) -> dict:
 @app.command("robots")
 def robots_command(json_out: bool = typer.Option(False, "--json", help="Print a JSON list.")) -> None:
     """List the robots choreo knows (user-imported first, then built-in)."""
+    from choreo.robot import list_robots
+
     rows = [robot_summary(r) for r in list_robots()]
     if json_out:
         emit_json(rows)
@@ -49,6 +48,10 @@ def simulate_command(
     per_frame: bool = typer.Option(False, "--per-frame", help="Include F_t for every frame in the JSON."),
 ) -> None:
     """Play a dance in MuJoCo: fall time t_f, completion ratio t_f/T, limit violations."""
+    from choreo.export import read_dance
+    from choreo.robot import load_robot
+    from choreo.simulation import simulate as simulate_dance
+
     bot = load_robot(robot)
     traj = read_dance(dance, bot)
     result = simulate_dance(bot, traj)
