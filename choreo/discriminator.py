@@ -6,7 +6,8 @@ has fallen by frame ``t`` (the paper's F_t, Eq. 1-2). The GRU is one-directional
 fall the prediction at ``t`` depends only on the dance up to ``t``.
 
 Inputs per frame (2J): the angles scaled by the joint limits to [-1, 1], and the joint speeds
-(frame differences times the frame rate) divided by each joint's velocity limit.
+(frame differences times the frame rate) divided by each joint's velocity limit. The GRU takes
+one step per ``stride`` frames (their mean input); its prediction holds for those frames.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ class DiscriminatorConfig:
     layers: int = 1
     embed: int = 64
     fps: float = FPS
+    stride: int = 2  # frames per GRU step: 2 -> 50 steps/s (NAO's 20 ms command cycle)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -66,8 +68,16 @@ class Discriminator(nn.Module):
     def logits(self, angles: torch.Tensor, hidden: torch.Tensor | None = None,
                return_hidden: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """Fall logits (B, T) for angles (B, T, J) rad; optionally continue from / return the GRU state."""
-        h, state = self.gru(self.embed(self.inputs(angles)), hidden)
+        x = self.inputs(angles)
+        B, T, _ = x.shape
+        k = max(1, self.config.stride)
+        pad = (-T) % k
+        if pad:
+            x = torch.cat([x, x[:, -1:].expand(B, pad, -1)], dim=1)
+        x = x.reshape(B, -1, k, x.shape[-1]).mean(dim=2)  # one GRU step per k frames
+        h, state = self.gru(self.embed(x), hidden)
         out = self.predictor(h)[..., 0]
+        out = out.repeat_interleave(k, dim=1)[:, :T]
         return (out, state) if return_hidden else out
 
     def forward(self, angles: torch.Tensor) -> torch.Tensor:

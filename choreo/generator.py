@@ -25,6 +25,7 @@ from torch.nn import functional as F
 from choreo.errors import ChoreoError
 
 FEATURE_DIM = 18
+GATE_INIT = 3.0  # sigmoid(3) = 0.95: the gate starts nearly open
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,7 @@ class GeneratorConfig:
     encoder_dilations: tuple[int, ...] = (1, 2, 4, 8, 16, 32)
     decoder_dilations: tuple[int, ...] = (1, 2, 4, 8, 16)
     kernel: int = 3
+    amplitude_gate: bool = True
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -73,7 +75,7 @@ class Generator(nn.Module):
 
     def __init__(self, config: GeneratorConfig, lower: np.ndarray, upper: np.ndarray,
                  feature_mean: np.ndarray | None = None, feature_std: np.ndarray | None = None,
-                 init_pose: np.ndarray | None = None) -> None:
+                 init_pose: np.ndarray | None = None, base_pose: np.ndarray | None = None) -> None:
         super().__init__()
         if config.kernel % 2 != 1:
             raise ValueError("kernel must be odd")
@@ -89,14 +91,20 @@ class Generator(nn.Module):
         self.register_buffer("upper", torch.from_numpy(upper.copy()))
         self.register_buffer("feature_mean", torch.from_numpy(mean.copy()))
         self.register_buffer("feature_std", torch.from_numpy(np.maximum(std, 1e-6).copy()))
+        base = (lower + upper) / 2 if base_pose is None else np.clip(np.asarray(base_pose, np.float32), lower, upper)
+        self.register_buffer("base_pose", torch.from_numpy(base.astype(np.float32).copy()))
         self.patchify = nn.Conv1d(config.feature_dim, C, config.stride, stride=config.stride)
         self.encoder = nn.Sequential(*[_ResidualBlock(C, config.kernel, d) for d in config.encoder_dilations])
         self.decoder = nn.Sequential(*[_ResidualBlock(C, config.kernel, d) for d in config.decoder_dilations])
         self.head = nn.Conv1d(C, J, 1)
+        self.gate_head = nn.Conv1d(C, J, 1) if config.amplitude_gate else None
         with torch.no_grad():
             self.head.weight.mul_(0.1)
-            pose = (lower + upper) / 2 if init_pose is None else np.asarray(init_pose, np.float32)
+            pose = base if init_pose is None else np.asarray(init_pose, np.float32)
             self.head.bias.copy_(torch.from_numpy(self._pre_tanh(pose, lower, upper)))
+            if self.gate_head is not None:
+                self.gate_head.weight.mul_(0.1)
+                self.gate_head.bias.fill_(GATE_INIT)
 
     @staticmethod
     def _pre_tanh(pose: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -121,6 +129,11 @@ class Generator(nn.Module):
         Frame ``t`` is computed from patches aligned to multiples of ``stride`` from the start of
         ``features``; crop inputs at such multiples to reproduce a longer pass exactly.
         """
+        pose, gate = self.parts(features)
+        return pose if gate is None else self.compose(pose, gate)
+
+    def parts(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The decoder's pose (B, T, J) in the joint limits and amplitude gate (B, T, J) in (0, 1) (or None)."""
         if features.ndim != 3 or features.shape[-1] != self.config.feature_dim:
             raise ValueError(f"features must have shape (B, T, {self.config.feature_dim}), got {tuple(features.shape)}")
         B, T, _ = features.shape
@@ -129,12 +142,24 @@ class Generator(nn.Module):
         pad = (-T) % s
         if pad:
             x = F.pad(x, (0, pad))
-        h = self.patchify(x)
-        h = self.decoder(self.encoder(h))
-        raw = self.head(h)
-        raw = F.interpolate(raw, scale_factor=s, mode="linear", align_corners=False)[:, :, :T]
-        unit = torch.tanh(raw.transpose(1, 2))
-        return self.lower + (self.upper - self.lower) * (unit + 1) * 0.5
+        h = self.decoder(self.encoder(self.patchify(x)))
+
+        def up(y: torch.Tensor) -> torch.Tensor:  # 25 -> 100 frames/s, linear
+            return F.interpolate(y, scale_factor=s, mode="linear", align_corners=False)[:, :, :T].transpose(1, 2)
+
+        pose = self.lower + (self.upper - self.lower) * (torch.tanh(up(self.head(h))) + 1) * 0.5
+        gate = torch.sigmoid(up(self.gate_head(h))) if self.gate_head is not None else None
+        return pose, gate
+
+    def compose(self, pose: torch.Tensor, gate: torch.Tensor) -> torch.Tensor:
+        """``base + gate * (pose - base)``: the gate scales the pose's deviation from the base pose."""
+        return self.base_pose + gate * (pose - self.base_pose)
+
+    def set_base_pose(self, base: np.ndarray) -> None:
+        """Set the pose (J,) the gate closes onto (clipped to the limits)."""
+        with torch.no_grad():
+            b = torch.as_tensor(np.asarray(base, np.float32), device=self.base_pose.device)
+            self.base_pose.copy_(torch.minimum(torch.maximum(b, self.lower), self.upper))
 
     # --- saving -------------------------------------------------------------------------------
     def spec(self) -> dict[str, Any]:
@@ -144,7 +169,8 @@ class Generator(nn.Module):
     @classmethod
     def from_state(cls, config: dict[str, Any], state: dict[str, torch.Tensor]) -> Generator:
         cfg = GeneratorConfig.from_dict(config)
-        g = cls(cfg, state["lower"].numpy(), state["upper"].numpy())
+        g = cls(cfg, state["lower"].numpy(), state["upper"].numpy(),
+                base_pose=state["base_pose"].numpy() if "base_pose" in state else None)
         g.load_state_dict(state)
         g.eval()
         return g

@@ -36,7 +36,7 @@ def train_command(
     """Train the generator G and discriminator D for a robot (pre-training, then adversarial training)."""
     from choreo.paths import user_checkpoints_dir
     from choreo.robot import load_robot
-    from choreo.training.checkpoint import STATE_FILE
+    from choreo.training.checkpoint import STATE_FILE, load_training_state
     from choreo.training.data import load_many
     from choreo.training.trainer import TrainConfig, Trainer
 
@@ -49,6 +49,8 @@ def train_command(
         raise OutputExistsError(f"{folder} already holds a training; pass --resume to continue it or --force to start over")
     if folder.exists() and not folder.is_dir():
         raise OutputExistsError(f"{folder} is a file; give a folder for the checkpoints")
+    if resume:
+        load_training_state(folder, bot)  # another robot's training: fail before the data is prepared
     dances = load_many(list(data), bot)
     config = TrainConfig(seed=seed)
     if pretrain_epochs is not None:

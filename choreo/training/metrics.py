@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.signal import argrelextrema
+from scipy.signal import find_peaks
 
 from choreo.trajectory import FPS
 
@@ -61,7 +61,7 @@ def kinematic_beats(angles: np.ndarray, fps: float = FPS, smooth_sigma_s: float 
     if speed.size < 3:
         return np.zeros(0)
     smooth = gaussian_filter1d(speed, sigma=max(1e-6, smooth_sigma_s * fps), mode="nearest")
-    minima = argrelextrema(smooth, np.less)[0]
+    minima, _ = find_peaks(-smooth)  # like Bailando's argrelextrema(np.less), plus flat minima (their middle)
     return (minima + 0.5) / fps  # speed sample i lies between frames i and i+1
 
 

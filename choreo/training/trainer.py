@@ -55,8 +55,13 @@ class TrainConfig:
     pretrain_epochs: int = 300
     epochs: int = 300
     pretrain_lr: float = 3e-3
-    g_lr: float = 5e-4
-    d_lr: float = 1e-3
+    g_lr: float = 2e-4
+    gate_weight_lr: float = 2e-3
+    gate_bias_lr: float = 3e-2
+    gate_momentum: float = 0.5
+    pose_stability_weight: float = 0.0
+    base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
+    d_lr: float = 2e-3
     window_s: float = 4.0
     ramp_s: float = 1.0
     windows_per_epoch: int = 32
@@ -64,8 +69,9 @@ class TrainConfig:
     hard_fraction: float = 0.35
     perturbed_copies: int = 1
     buffer_size: int = 768
-    d_steps: int = 3
+    d_steps: int = 8
     d_batch: int = 64
+    d_warmup_epochs: int = 10
     grad_clip: float = 1.0
     omega: float = 0.2
     delta: float = 0.4
@@ -111,6 +117,9 @@ class EpochRecord:
     stable: bool = False
     stable_epochs: int = 0
     window_fall_rate: float | None = None
+    leg_scale: float | None = None
+    gate_legs: float | None = None
+    gate_body: float | None = None
     completion: list[float] = field(default_factory=list)
     timing: dict[str, float] = field(default_factory=dict)
 
@@ -182,11 +191,19 @@ class Trainer:
         self.stand = robot.stand_pose.astype(np.float64)
         mean, std = feature_normalisation(dances)
         self.G = Generator(GeneratorConfig(joints=J, channels=cfg.channels), robot.lower, robot.upper,
-                           mean, std, init_pose=self.stand).to(self.device)
+                           mean, std, init_pose=self.stand, base_pose=self.stand).to(self.device)
         self.D = Discriminator(DiscriminatorConfig(joints=J, hidden=cfg.d_hidden), robot.lower, robot.upper,
                                robot.velocity_limit).to(self.device)
-        self.opt_pre = torch.optim.Adam(self.G.parameters(), lr=cfg.pretrain_lr)
-        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=cfg.g_lr)
+        gate = [] if self.G.gate_head is None else [self.G.gate_head.weight, self.G.gate_head.bias]
+        pose_params = [p for p in self.G.parameters() if all(p is not q for q in gate)]
+        self.opt_pre = torch.optim.Adam(pose_params, lr=cfg.pretrain_lr)  # the gate stays open while G imitates
+        groups = [{"params": pose_params, "lr": cfg.g_lr}]
+        if gate:
+            betas = (cfg.gate_momentum, 0.999)  # less momentum: the gate settles at the fall boundary
+            groups += [{"params": [gate[0]], "lr": cfg.gate_weight_lr, "betas": betas},
+                       {"params": [gate[1]], "lr": cfg.gate_bias_lr, "betas": betas}]
+
+        self.opt_g = torch.optim.Adam(groups)
         self.opt_d = torch.optim.Adam(self.D.parameters(), lr=cfg.d_lr)
         self.buffer = ReplayBuffer(cfg.buffer_size, cfg.ramp_frames + cfg.window_frames, J)
         self.features = [torch.from_numpy(d.features).to(self.device)[None] for d in dances]
@@ -203,9 +220,32 @@ class Trainer:
         self.best_key: tuple[float, float] | None = None
         self.best_epoch: int | None = None
         self.elapsed_s = 0.0
+        self.leg_scale = 1.0
+        self._gate_means = (math.nan, math.nan)
         self._sim: Simulator | None = None
+        self.base_fraction = 0.0
         if state is not None:
             self._restore(state)
+        else:
+            self.base_fraction, base = self.choose_base_pose()
+            self.G.set_base_pose(base)
+        self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
+
+    def choose_base_pose(self) -> tuple[float, np.ndarray]:
+        """The pose G's amplitude gate closes onto: ``stand + s (median human pose - stand)``.
+
+        ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
+        every training dance with its legs held at that pose (the rest of the body dancing p^H);
+        0 (the stand pose) if none does. A base nearer the human posture lowers the MSE floor.
+        """
+        median = np.median(np.concatenate([d.angles for d in self.dances], axis=0), axis=0)
+        names = self.robot.joint_names
+        for s in sorted(self.config.base_fractions, reverse=True):
+            base = np.clip(self.stand + s * (median - self.stand), self.robot.lower, self.robot.upper)
+            trajs = [Trajectory.from_fps(names, np.where(self.legs, base, d.angles)) for d in self.dances]
+            if all(not r.fell for r in self.simulator.play_many(trajs)):
+                return float(s), base
+        return 0.0, self.stand.copy()
 
     # --- the loop ------------------------------------------------------------------------------
     @property
@@ -252,6 +292,27 @@ class Trainer:
         """G's dance (T_i, J) for every training dance, differentiable."""
         return [self.G(f)[0] for f in self.features]
 
+    def generate_for_training(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """G's dances twice, equal in value: for L_sim, and for the stability term, whose gradient
+        reaches the pose head only with weight ``pose_stability_weight`` (the amplitude gate fully)."""
+        w = self.config.pose_stability_weight
+        sim_outs, stab_outs, gates = [], [], []
+        for f in self.features:
+            pose, gate = self.G.parts(f)
+            if gate is None:
+                sim_outs.append(pose[0])
+                stab_outs.append(pose[0])
+                continue
+            sim_outs.append(self.G.compose(pose, gate)[0])
+            gates.append(gate[0].detach())
+            pose_s = pose.detach() + w * (pose - pose.detach()) if w != 1.0 else pose
+            stab_outs.append(self.G.compose(pose_s, gate)[0])
+        if gates:
+            g = torch.cat(gates, dim=0)
+            legs = torch.from_numpy(self.legs).to(g.device)
+            self._gate_means = (float(g[:, legs].mean()) if legs.any() else math.nan, float(g[:, ~legs].mean()))
+        return sim_outs, stab_outs
+
     def pretrain_epoch(self) -> dict[str, Any]:
         self.G.train()
         outs = self.generate_all()
@@ -272,15 +333,15 @@ class Trainer:
         self.G.train()
         self.D.train()
         clock = _Clock()
-        outs = self.generate_all()
+        outs, stab_outs = self.generate_for_training()
         sim_loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.targets)]).mean()
         frames = [d.frames for d in self.dances]
         windows = sample_windows(self.rng, frames, cfg.windows_per_epoch, cfg.ramp_frames, cfg.window_frames,
                                  cfg.start_fraction, cfg.hard_fraction, self.last_falls)
-        win, valid = build_windows(outs, windows, self.stand_t, cfg.ramp_frames, cfg.window_frames)
+        win, valid = build_windows(stab_outs, windows, self.stand_t, cfg.ramp_frames, cfg.window_frames)
         win_np = win.detach().cpu().numpy().astype(np.float64)
-        variants = perturb(self.rng, win_np, self.stand, self.robot.lower, self.robot.upper, self.legs,
-                           copies=cfg.perturbed_copies)
+        variants = perturb(self.rng, win_np, self.base, self.robot.lower, self.robot.upper, self.legs,
+                           copies=cfg.perturbed_copies, leg_scale=(0.0, self.leg_scale))
         var_valid = np.tile(valid, cfg.perturbed_copies)
         full_np = [o.detach().cpu().numpy().astype(np.float64) for o in outs]
         clock.lap("generate")
@@ -300,6 +361,7 @@ class Trainer:
         falls = np.array([int(np.argmax(r.fallen)) if r.fell else self.buffer.frames for r in win_res], dtype=np.int64)
         all_windows = np.concatenate([win_np, variants], axis=0).astype(np.float32)
         slots = self.buffer.add(all_windows, np.concatenate([valid, var_valid]), falls)
+        self._adapt_leg_scale(falls[len(win_np):] >= self.buffer.frames)
 
         # D accuracy on the new windows before it learns them (does it generalise?)
         d_acc = self._window_accuracy(slots)
@@ -322,22 +384,35 @@ class Trainer:
             self.best_key = key
             self.best_state = ckpt.state_to_cpu(self.G.state_dict())
             self.best_epoch = self.done_epochs + 1
-        total = sim_loss + stab
-        self.opt_g.zero_grad(set_to_none=True)
-        total.backward()
-        torch.nn.utils.clip_grad_norm_(self.G.parameters(), cfg.grad_clip)
-        self.opt_g.step()
-        self.opt_d.zero_grad(set_to_none=True)  # D's grads from G's step are discarded
+        if self.adversarial_done >= cfg.d_warmup_epochs:  # D first learns G-only's dances
+            total = sim_loss + stab
+            self.opt_g.zero_grad(set_to_none=True)
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(self.G.parameters(), cfg.grad_clip)
+            self.opt_g.step()
+            self.opt_d.zero_grad(set_to_none=True)  # D's grads from G's step are discarded
         clock.lap("generator_step")
         self.adversarial_done += 1
         rec = EpochRecord(
             "adversarial", self.done_epochs, mse_value, 0.0, bce=float(bce), stability_loss=float(stab.detach()),
             d_loss=d_loss, d_accuracy=d_acc, completion_ratio=float(np.mean(completion)),
             min_completion_ratio=float(np.min(completion)), stable=stable, stable_epochs=self.stable_epochs,
-            window_fall_rate=float(np.mean(falls < self.buffer.frames)),
+            window_fall_rate=float(np.mean(falls[:len(win_np)] < self.buffer.frames)), leg_scale=round(self.leg_scale, 4),
+            gate_legs=round(self._gate_means[0], 4), gate_body=round(self._gate_means[1], 4),
             completion=[round(c, 5) for c in completion], timing=clock.laps,
         )
         return rec.to_dict()
+
+    def _adapt_leg_scale(self, variant_stood: np.ndarray) -> None:
+        """Keep about half the perturbed variants standing: their leg scale range follows the boundary."""
+        if variant_stood.size == 0:
+            return
+        share = float(np.mean(variant_stood))
+        if share < 0.35:
+            self.leg_scale *= 0.75
+        elif share > 0.65:
+            self.leg_scale *= 1.25
+        self.leg_scale = float(np.clip(self.leg_scale, 0.02, 1.5))
 
     def _window_accuracy(self, slots: np.ndarray) -> float:
         """Per-frame accuracy of D (threshold 0.5) on buffer slots."""
@@ -392,7 +467,7 @@ class Trainer:
             "last_falls": [-1 if f is None else int(f) for f in self.last_falls],
             "g_only": self.g_only_state, "best": self.best_state,
             "best_key": None if self.best_key is None else list(self.best_key), "best_epoch": self.best_epoch,
-            "elapsed_s": self.elapsed_s,
+            "elapsed_s": self.elapsed_s, "leg_scale": self.leg_scale, "base_fraction": self.base_fraction,
         }
 
     def _restore(self, s: dict[str, Any]) -> None:
@@ -414,6 +489,8 @@ class Trainer:
         self.best_key = None if s["best_key"] is None else tuple(s["best_key"])
         self.best_epoch = s["best_epoch"]
         self.elapsed_s = float(s["elapsed_s"])
+        self.leg_scale = float(s["leg_scale"])
+        self.base_fraction = float(s["base_fraction"])
 
     def save(self) -> None:
         """Write ``train_state.pt``, ``model.pt``, the metrics log and the plot (each atomically)."""
@@ -437,7 +514,7 @@ class Trainer:
             "pretrain_epochs": self.pretrain_done, "adversarial_epochs": self.adversarial_done,
             "stable_epochs": self.stable_epochs,
             "g_only_mse": pre[-1]["mse"] if pre else None,
-            "dancehat_epoch": self.best_epoch,
+            "dancehat_epoch": self.best_epoch, "base_fraction": self.base_fraction,
             "dancehat_mse": best["mse"] if best else None,
             "dancehat_completion_ratio": best["completion_ratio"] if best else None,
             "dancehat_stable": bool(best["stable"]) if best else False,

@@ -1,0 +1,354 @@
+"""The learner: G and D, the losses of Eq. 9-11, training with MuJoCo in the loop, checkpoints,
+resuming, metrics, Table II, and the CLI's handling of bad input. Real torch, real MuJoCo."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from choreo.cli.main import main as cli_main
+from choreo.discriminator import Discriminator, DiscriminatorConfig
+from choreo.errors import CheckpointError, ChoreoError
+from choreo.generator import Generator, GeneratorConfig, generate, generate_angles
+from choreo.robot import load_robot
+from choreo.simulation import Simulator
+from choreo.training import metrics
+from choreo.training.checkpoint import MODEL_FILE, STATE_FILE, load_model, load_training_state
+from choreo.training.data import TrainingDance, dances_from_samples
+from choreo.training.evaluate import evaluate
+from choreo.training.losses import (BetaRule, discriminator_loss, fall_labels, generator_loss, similarity_loss,
+                                    stability_loss)
+from choreo.training.replay import ReplayBuffer
+from choreo.training.trainer import TrainConfig, Trainer, leg_mask
+
+CLIP_S = 6.0
+
+
+@pytest.fixture(scope="module")
+def nao():
+    return load_robot("nao")
+
+
+@pytest.fixture(scope="module")
+def clip(nao, shared) -> TrainingDance:
+    """A real 6 s training pair: Tang 2018 DANCE_C_2 retargeted onto NAO, with its music features."""
+    from choreo.dataset import find_sequences, prepare_sequence
+    from choreo.retarget import Retargeter
+
+    seq = find_sequences(shared / "reference" / "dance" / "tang2018" / "DANCE_C_2")[0]
+    sample, _ = prepare_sequence(seq, Retargeter(nao))
+    return dances_from_samples([sample], nao)[0].crop(20.0, CLIP_S)
+
+
+def _tiny_config(**kw) -> TrainConfig:
+    base = dict(seed=3, pretrain_epochs=30, epochs=3, windows_per_epoch=6, window_s=2.0, ramp_s=0.5,
+                d_steps=2, d_batch=8, buffer_size=64, threads=1, channels=16, d_hidden=16)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+# --- Eq. 11 and the losses ------------------------------------------------------------------
+def test_beta_rule_is_eq_11():
+    d = torch.tensor([0.0, 0.2, 0.4, 0.41, 0.9, 1.0], requires_grad=True)
+    beta = BetaRule()(d)
+    expected = 0.2 * (torch.tensor([0.0, 0.0, 0.0, 0.41, 0.9, 1.0]) + 1e-3)
+    assert torch.allclose(beta, expected)
+    assert not beta.requires_grad  # a weight, not a gradient path
+    custom = BetaRule(omega=1.0, delta=0.5, epsilon=0.0)(torch.tensor([0.49, 0.51]))
+    assert torch.allclose(custom, torch.tensor([0.0, 0.51]))
+
+
+def test_generator_and_discriminator_losses():
+    gen = torch.zeros(2, 5, 3)
+    human = torch.ones(2, 5, 3)
+    assert similarity_loss(gen, human).item() == pytest.approx(1.0)
+    # a mask keeps padding out: dance 2 only has 2 frames, both with error 2
+    human2 = human.clone()
+    human2[1, :2] = 2.0
+    mask = torch.tensor([[1, 1, 1, 1, 1], [1, 1, 0, 0, 0]], dtype=torch.float32)
+    assert similarity_loss(gen, human2, mask).item() == pytest.approx((1.0 + 4.0) / 2)
+    # stability term: -mean beta_t log(1 - D_t); confident "stable" costs ~0
+    logits = torch.tensor([[-20.0, -20.0], [3.0, 3.0]])
+    p = torch.sigmoid(logits)
+    stab = stability_loss(p, logits=logits)
+    manual = -(BetaRule()(p) * torch.log1p(-p)).mean(dim=1).mean()
+    assert stab.item() == pytest.approx(manual.item(), rel=1e-5)
+    total, sim, stab2 = generator_loss(torch.zeros(2, 2, 1), torch.zeros(2, 2, 1), p, logits=logits)
+    assert sim.item() == 0 and total.item() == pytest.approx(stab2.item())
+    # Eq. 10 is the per-frame BCE against the step function F_t of Eq. 2
+    labels = fall_labels(torch.tensor([1, 2]), 2)
+    assert labels.tolist() == [[0.0, 1.0], [0.0, 0.0]]
+    bce = discriminator_loss(logits, labels)
+    manual = torch.nn.functional.binary_cross_entropy(p, labels)
+    assert bce.item() == pytest.approx(manual.item(), rel=1e-4)
+
+
+# --- G -----------------------------------------------------------------------------------
+def test_generator_stays_inside_limits(nao):
+    g = Generator(GeneratorConfig(joints=nao.dof, channels=16), nao.lower, nao.upper, init_pose=nao.stand_pose)
+    with torch.no_grad():
+        for scale in (0.0, 1.0, 1e4):
+            y = g(torch.randn(2, 300, 18) * scale)
+            assert torch.all(y >= torch.as_tensor(nao.lower, dtype=torch.float32) - 1e-6)
+            assert torch.all(y <= torch.as_tensor(nao.upper, dtype=torch.float32) + 1e-6)
+        # untrained, it starts near the stand pose
+        y0 = g(torch.zeros(1, 100, 18))[0].numpy()
+        assert np.abs(y0 - nao.stand_pose).max() < 0.3
+
+
+@settings(max_examples=12, deadline=None)
+@given(frames=st.integers(1, 1500), chunk=st.integers(4, 700), seed=st.integers(0, 2**16))
+def test_generate_in_chunks_equals_one_pass(frames, chunk, seed):
+    torch.manual_seed(0)
+    g = Generator(GeneratorConfig(joints=4, channels=8), -np.ones(4), np.ones(4))
+    f = np.random.default_rng(seed).normal(size=(frames, 18)).astype(np.float32)
+    whole = generate_angles(g, f, chunk_frames=10**7)
+    chunked = generate_angles(g, f, chunk_frames=chunk)
+    assert chunked.shape == (frames, 4)
+    np.testing.assert_allclose(chunked, whole, atol=1e-5)
+
+
+def test_generate_long_song_and_bad_features():
+    g = Generator(GeneratorConfig(joints=3, channels=8), -np.ones(3), np.ones(3))
+    ten_minutes = np.zeros((60_000, 18), np.float32)
+    out = generate(g, ten_minutes)
+    assert out.shape == (60_000, 3) and np.all(np.isfinite(out))
+    with pytest.raises(ChoreoError):
+        generate(g, np.zeros((100, 5), np.float32))
+    with pytest.raises(ChoreoError):
+        generate(g, np.full((100, 18), np.nan, np.float32))
+
+
+# --- D on real falls ---------------------------------------------------------------------
+def _labelled_dances(robot, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """n 3 s dances, half calm (stand pose, small arm waves) and half wild leg swings; simulated."""
+    rng = np.random.default_rng(seed)
+    T = 300
+    t = np.arange(T)[:, None] / 100
+    legs = leg_mask(robot)
+    dances = []
+    for i in range(n):
+        freq = rng.uniform(0.3, 1.2, size=robot.dof)
+        phase = rng.uniform(0, 2 * np.pi, size=robot.dof)
+        wave = np.sin(2 * np.pi * freq * t + phase)
+        amp = np.where(legs, 0.01, 0.3) if i % 2 == 0 else np.where(legs, rng.uniform(0.5, 0.9), 0.3)
+        ramp = np.clip(t / 0.5, 0, 1)
+        dances.append(np.clip(robot.stand_pose + ramp * amp * wave, robot.lower, robot.upper))
+    angles = np.stack(dances)
+    with Simulator(robot, nthread=1) as sim:
+        results = sim.play_angles(angles)
+    falls = np.array([int(np.argmax(r.fallen)) if r.fell else T for r in results])
+    return angles, falls
+
+
+@pytest.mark.slow
+def test_discriminator_learns_to_predict_falls(nao):
+    torch.manual_seed(0)
+    train_x, train_f = _labelled_dances(nao, 24, seed=1)
+    test_x, test_f = _labelled_dances(nao, 16, seed=2)
+    assert (train_f < 300).sum() >= 6 and (train_f == 300).sum() >= 6  # both classes are really there
+    d = Discriminator(DiscriminatorConfig(joints=nao.dof, hidden=32), nao.lower, nao.upper, nao.velocity_limit)
+    opt = torch.optim.Adam(d.parameters(), lr=1e-2)
+    x = torch.tensor(train_x, dtype=torch.float32)
+    y = fall_labels(torch.tensor(train_f), 300)
+    first = None
+    for _ in range(60):
+        loss = discriminator_loss(d.logits(x), y)
+        first = first if first is not None else loss.item()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.5 * first
+    with torch.no_grad():
+        pred = d(torch.tensor(test_x, dtype=torch.float32)) > 0.5
+    truth = fall_labels(torch.tensor(test_f), 300).bool()
+    frame_accuracy = (pred == truth).float().mean().item()
+    dance_accuracy = (pred.any(dim=1) == truth.any(dim=1)).float().mean().item()
+    assert frame_accuracy >= 0.9
+    assert dance_accuracy >= 0.9
+
+
+# --- training end to end ----------------------------------------------------------------
+@pytest.fixture(scope="module")
+def trained(nao, clip, tmp_path_factory):
+    out = tmp_path_factory.mktemp("train")
+    trainer = Trainer(nao, [clip], out, _tiny_config())
+    summary = trainer.run()
+    return out, trainer, summary
+
+
+@pytest.mark.slow
+def test_tiny_training_losses_move_the_right_way(trained, nao, clip):
+    out, trainer, summary = trained
+    pre = [h for h in trainer.history if h["phase"] == "pretrain"]
+    adv = [h for h in trainer.history if h["phase"] == "adversarial"]
+    assert len(pre) == 30 and len(adv) == 3
+    assert pre[-1]["mse"] < 0.5 * pre[0]["mse"]  # L_sim pre-training imitates p^H
+    for h in adv:
+        assert 0.0 <= h["completion_ratio"] <= 1.0 and h["bce"] >= 0 and h["d_loss"] > 0
+    # D fitted the simulated labels: lower BCE on its replay buffer than an untrained D
+    slots = np.arange(len(trainer.buffer))
+    x, y, m = trainer.buffer.batch(slots)
+    fresh = Discriminator(trainer.D.config, nao.lower, nao.upper, nao.velocity_limit)
+    with torch.no_grad():
+        assert discriminator_loss(trainer.D.logits(x), y, m) < discriminator_loss(fresh.logits(x), y, m)
+    # G's stability gradient lowers D's fall prediction on G's own dance
+    g = copy.deepcopy(trainer.G)
+    feats = trainer.features[0]
+    before = stability_loss(trainer.D(g(feats)), beta=torch.ones(1)).item()
+    opt = torch.optim.SGD(g.parameters(), lr=0.05)
+    for _ in range(3):
+        loss = stability_loss(trainer.D(g(feats)), beta=torch.ones(1))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < before or before < 1e-4
+    # files: model, training state, metrics log, plot
+    for name in (MODEL_FILE, STATE_FILE, "metrics.jsonl", "training.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 33
+    assert (out / "training.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_checkpoint_round_trip(trained, nao, clip):
+    out, trainer, summary = trained
+    model = load_model(out, nao)
+    assert model.robot == "nao" and model.joint_names == nao.joint_names
+    np.testing.assert_allclose(model.lower, nao.lower)
+    assert set(model.generators) == {"dancehat", "g_only", "latest"}
+    g = model.generator("latest")
+    for k, v in trainer.G.state_dict().items():
+        assert torch.equal(g.state_dict()[k], v.cpu()), k
+    a = generate(out / MODEL_FILE, clip.features)
+    b = generate_angles(model.generator("dancehat"), clip.features)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == clip.angles.shape
+    assert np.all(a >= nao.lower - 1e-6) and np.all(a <= nao.upper + 1e-6)
+    state = load_training_state(out, nao)
+    assert state["adversarial_done"] == 3 and len(state["history"]) == 33
+    # a checkpoint for another robot is refused
+    op2 = load_robot("op2")
+    with pytest.raises(CheckpointError, match="nao"):
+        load_model(out, op2)
+    with pytest.raises(CheckpointError):
+        load_training_state(out, op2)
+    broken = out.parent / "broken.pt"
+    broken.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError):
+        load_model(broken)
+
+
+@pytest.mark.slow
+def test_evaluate_table_ii(trained, nao, clip):
+    out, _, _ = trained
+    result = evaluate(nao, [clip], out, nthread=1)
+    assert set(result["methods"]) == {"direct", "g_only", "dancehat"}
+    for m in result["methods"].values():
+        assert set(m) == {"mse", "completion_ratio", "beat_alignment", "motion_ratio"}
+        assert 0.0 <= m["completion_ratio"] <= 1.0
+    assert result["methods"]["direct"]["mse"] == 0.0
+    assert result["methods"]["direct"]["motion_ratio"] == pytest.approx(1.0)
+    assert result["methods"]["direct"]["completion_ratio"] < 1.0  # the raw human dance falls (paper: 2.22 %)
+    assert result["per_dance"][0]["name"] == clip.name
+
+
+# --- resume ---------------------------------------------------------------------------------
+class _Interrupt(Exception):
+    pass
+
+
+@pytest.mark.slow
+def test_resume_after_interrupt_equals_straight_run(nao, clip, tmp_path):
+    cfg = _tiny_config(pretrain_epochs=1, epochs=3, windows_per_epoch=3)
+    straight = Trainer(nao, [clip], tmp_path / "straight", cfg)
+    straight.run()
+
+    def stop_after_two(record):
+        if record["epoch"] == 2:
+            raise _Interrupt  # like Ctrl-C between epochs: epoch 2 is saved, epoch 3 never starts
+
+    first = Trainer(nao, [clip], tmp_path / "resumed", cfg)
+    with pytest.raises(_Interrupt):
+        first.run(stop_after_two)
+    first.close()
+    assert load_training_state(tmp_path / "resumed", nao)["adversarial_done"] == 1
+    resumed = Trainer(nao, [clip], tmp_path / "resumed", resume=True)
+    assert resumed.done_epochs == 2
+    resumed.run()
+    for a, b in ((straight.G, resumed.G), (straight.D, resumed.D)):
+        for (k, v), w in zip(a.state_dict().items(), b.state_dict().values()):
+            assert torch.equal(v, w), k
+    assert [h["mse"] for h in straight.history] == [h["mse"] for h in resumed.history]
+    np.testing.assert_array_equal(straight.buffer.angles, resumed.buffer.angles)
+    np.testing.assert_array_equal(straight.buffer.fall, resumed.buffer.fall)
+
+
+def test_replay_buffer_round_trip():
+    buf = ReplayBuffer(4, 3, 2)
+    for k in range(3):
+        buf.add(np.full((2, 3, 2), k, np.float32), np.array([3, 2]), np.array([1, 3]))
+    assert len(buf) == 4 and buf.cursor == 2
+    again = ReplayBuffer.from_state(buf.state())
+    np.testing.assert_array_equal(again.angles, buf.angles)
+    x, y, m = again.batch(np.array([0, 1]))
+    assert y.tolist() == [[0, 1, 1], [0, 0, 0]] and m.tolist() == [[1, 1, 1], [1, 1, 0]]
+
+
+# --- metrics --------------------------------------------------------------------------------
+def test_metrics():
+    fps = 100
+    t = np.arange(0, 10, 1 / fps)
+    beats = np.arange(0.5, 9.6, 0.5)
+    # speed minima of |sin| motion every 0.5 s, at the beats
+    dance = np.stack([np.cos(2 * np.pi * t), 0.5 * np.cos(2 * np.pi * t)], axis=1)
+    assert metrics.beat_alignment_score(dance, beats) > 0.9
+    assert metrics.beat_alignment_score(dance, beats + 0.2) < 0.1
+    assert np.isnan(metrics.beat_alignment_score(dance, np.array([20.0])))
+    assert metrics.motion_ratio(0.5 * dance, dance) == pytest.approx(0.5)
+    assert metrics.mse(dance, dance + 0.1) == pytest.approx(0.01)
+    assert metrics.completion_ratio(None, 10.0) == 1.0 and metrics.completion_ratio(2.5, 10.0) == 0.25
+
+
+# --- CLI bad input -----------------------------------------------------------------------------
+def test_cli_unknown_robot(tmp_path, capsys):
+    assert cli_main(["train", "--robot", "no_such_robot", "--data", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.startswith("error:")
+    assert cli_main(["evaluate", "--robot", "no_such_robot", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.startswith("error:")
+
+
+def test_cli_empty_dataset(tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert cli_main(["train", "--robot", "nao", "--data", str(empty), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "Traceback" not in err
+    assert cli_main(["train", "--robot", "nao", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.startswith("error:")
+
+
+def test_cli_checkpoint_for_another_robot(nao, tmp_path, capsys):
+    trainer = Trainer(nao, [TrainingDance("x", np.zeros((300, 18), np.float32), np.tile(nao.stand_pose, (300, 1)))],
+                      tmp_path / "nao_ckpt", _tiny_config())
+    trainer.model_checkpoint().save(tmp_path / "nao_ckpt" / MODEL_FILE)
+    code = cli_main(["evaluate", "--robot", "op2", "--checkpoint", str(tmp_path / "nao_ckpt"), str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("error:") and "nao" in err
+    # resuming someone else's training is refused too
+    ckpt_state = tmp_path / "nao_ckpt"
+    from choreo.training.checkpoint import save_torch_atomic
+
+    save_torch_atomic(ckpt_state / STATE_FILE, trainer.training_state())
+    code = cli_main(["train", "--robot", "op2", "--data", str(tmp_path), "--out", str(ckpt_state), "--resume"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("error:")
+    # and an existing training is not overwritten without --force
+    code = cli_main(["train", "--robot", "nao", "--data", str(tmp_path), "--out", str(ckpt_state)])
+    assert code == 2 and "--force" in capsys.readouterr().err
