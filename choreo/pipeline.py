@@ -20,11 +20,10 @@ import numpy as np
 
 import choreo
 from choreo.audio import audio_hash
-from choreo.errors import CheckpointError, VerificationError
+from choreo.errors import VerificationError
 from choreo.export import ExportPlan, ExportResult, format_for, plan_export, write_dance
 from choreo.features import features_for_file
 from choreo.fileio import check_output_path
-from choreo.paths import builtin_checkpoints_dir, user_checkpoints_dir
 from choreo.repair import repair
 from choreo.robot.model import Robot
 from choreo.safety import make_safe
@@ -83,18 +82,6 @@ class _Stopwatch:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - start
 
 
-def default_checkpoint(robot: Robot) -> Path:
-    """The robot's checkpoint: the user's trained one if present, else the one shipped with choreo."""
-    for base in (user_checkpoints_dir(), builtin_checkpoints_dir()):
-        path = base / robot.name
-        if (path / "model.pt").is_file() or path.with_suffix(".pt").is_file():
-            return path
-    raise CheckpointError(
-        f"no checkpoint for robot {robot.name}; train one with 'choreo train --robot {robot.name} --data DATASET' "
-        "or pass --checkpoint"
-    )
-
-
 def make_dance(
     song: Path,
     robot: Robot,
@@ -114,6 +101,7 @@ def make_dance(
     """
     from choreo.generator import generate
     from choreo.training.checkpoint import load_model
+    from choreo.training.evaluate import default_checkpoint
 
     say = progress or (lambda _msg: None)
     clock = _Stopwatch()
@@ -128,7 +116,7 @@ def make_dance(
         song_sha = audio_hash(song)
     with clock.stage("generation"):
         say("generating the dance")
-        ckpt_path = Path(checkpoint) if checkpoint is not None else default_checkpoint(robot)
+        ckpt_path = Path(checkpoint) if checkpoint is not None else default_checkpoint(robot.name)
         model = load_model(ckpt_path, robot)
         _seed_everything(seed)
         angles = generate(model, features.values)
