@@ -125,31 +125,37 @@ def make_dance(
         dense = make_safe(robot, raw)
 
     simulator = Simulator(robot, nthread=1)
+    resafe = lambda t: make_safe(robot, t, ramps=True)  # noqa: E731
 
-    def planned(traj: Trajectory) -> ExportPlan:
-        with clock.stage("export_fit"):
-            return plan_export(robot, traj, fmt)
-
-    def verify(traj: Trajectory) -> SimulationResult:
-        plan = planned(traj)
-        with clock.stage("verification"):
-            result = simulator.play(plan.played)
-        verify.last_plan = plan  # type: ignore[attr-defined]
-        return result
+    def exact(traj: Trajectory) -> SimulationResult:
+        """Play the keys the file will hold (after fitting and quantisation)."""
+        nonlocal plan
+        plan = plan_export(robot, traj, fmt)
+        return simulator.play(plan.played)
 
     try:
         say("verifying in MuJoCo")
-        first = verify(dense)
-        plan: ExportPlan = verify.last_plan  # type: ignore[attr-defined]
-        history = [{"round": 0, "fall_time_s": first.fall_time_s}]
-        final, repaired = first, False
-        if first.fell:
-            say(f"the robot fell at {first.fall_time_s:.2f} s: repairing")
+        with clock.stage("export_fit"):
+            plan: ExportPlan = plan_export(robot, dense, fmt)
+        with clock.stage("verification"):
+            final = simulator.play(plan.played)
+        history: list[dict] = [{"round": 0, "fall_time_s": final.fall_time_s}]
+        repaired = final.fell
+        if final.fell:
+            say(f"the robot fell at {final.fall_time_s:.2f} s: repairing")
             with clock.stage("repair"):
-                fixed = repair(robot, dense, verify, make_safe=lambda t: make_safe(robot, t, ramps=True),
-                               max_rounds=max_repair_rounds)
-            final, repaired, history = fixed.result, True, fixed.history
-            plan = verify.last_plan  # type: ignore[attr-defined]
+                # Search on the dense dance (fast), then check the exact keys; if only the keys fall,
+                # go on with the exact keys as the judge.
+                fixed = repair(robot, dense, simulator.play, make_safe=resafe, max_rounds=max_repair_rounds)
+                history = fixed.history
+                final = exact(fixed.trajectory)
+                history.append({"round": "keys", "fall_time_s": final.fall_time_s})
+                if final.fell and fixed.completed and max_repair_rounds > 0:
+                    again = repair(robot, fixed.trajectory, exact, make_safe=resafe,
+                                   max_rounds=max(2, max_repair_rounds // 3))
+                    history += [{**h, "judge": "keys"} for h in again.history[1:]]
+                    final = again.result
+                    plan = plan_export(robot, again.trajectory, fmt)
     finally:
         simulator.close()
 
