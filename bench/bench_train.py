@@ -2,8 +2,8 @@
 
 Usage::
 
-    python bench/bench_train.py --robot nao [--epochs 300] [--pretrain-epochs 300] [--threads 2]
-                                [--out DIR] [--seed 0] [--dances DANCE_C_2,DANCE_R_3,...]
+    python bench/bench_train.py --robot nao [--epochs 300] [--pretrain-epochs 400] [--threads 2]
+                                [--out DIR] [--seed 0] [--dances DANCE_C_2,DANCE_R_3,...] [--crop S]
 
 Trains on the Rumba and Cha-cha sequences of the shared Tang 2018 set (the paper's genres;
 ``--dances`` picks others), then evaluates Table II on the same dances. Prints, and writes as
@@ -42,6 +42,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="checkpoint folder (default: a temporary one)")
     ap.add_argument("--dances", default=None, help="comma-separated sequence names (default: all DANCE_R_*/DANCE_C_*)")
+    ap.add_argument("--crop", type=float, default=None,
+                    help="train on CROP seconds of each dance from 10 s in (a shorter benchmark)")
     args = ap.parse_args()
 
     from choreo.paths import shared_dir
@@ -59,6 +61,8 @@ def main() -> None:
     t0 = time.perf_counter()
     dances = load_many(folders, robot)
     prepare_s = time.perf_counter() - t0
+    if args.crop:
+        dances = [d.crop(10.0, args.crop) for d in dances]
 
     out = args.out or Path(tempfile.mkdtemp(prefix=f"bench_train_{robot.name}_"))
     config = TrainConfig(seed=args.seed)

@@ -85,8 +85,9 @@ class Generator(nn.Module):
         upper = np.asarray(upper, dtype=np.float32)
         if lower.shape != (J,) or upper.shape != (J,):
             raise ValueError(f"joint limits must have shape ({J},)")
-        mean = np.zeros(config.feature_dim, np.float32) if feature_mean is None else np.asarray(feature_mean, np.float32)
-        std = np.ones(config.feature_dim, np.float32) if feature_std is None else np.asarray(feature_std, np.float32)
+        F_ = config.feature_dim
+        mean = np.zeros(F_, np.float32) if feature_mean is None else np.asarray(feature_mean, np.float32)
+        std = np.ones(F_, np.float32) if feature_std is None else np.asarray(feature_std, np.float32)
         self.register_buffer("lower", torch.from_numpy(lower.copy()))
         self.register_buffer("upper", torch.from_numpy(upper.copy()))
         self.register_buffer("feature_mean", torch.from_numpy(mean.copy()))
@@ -227,6 +228,8 @@ def generate(checkpoint_or_model: Generator | str | Path | Any, features: np.nda
     else:
         from choreo.training.checkpoint import ModelCheckpoint, load_model
 
-        ckpt = checkpoint_or_model if isinstance(checkpoint_or_model, ModelCheckpoint) else load_model(Path(checkpoint_or_model))
+        ckpt = checkpoint_or_model
+        if not isinstance(ckpt, ModelCheckpoint):
+            ckpt = load_model(Path(checkpoint_or_model))
         model = ckpt.generator(which)
     return generate_angles(model, features, chunk_frames=chunk_frames)

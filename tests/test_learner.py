@@ -4,7 +4,6 @@ resuming, metrics, Table II, and the CLI's handling of bad input. Real torch, re
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 
 import numpy as np
 import pytest

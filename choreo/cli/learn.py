@@ -11,9 +11,28 @@ import typer
 from choreo.cli.app import app, console, emit_json
 from choreo.errors import CheckpointError, OutputExistsError
 
+_LABELS = {"direct": "Direct", "g_only": "G-only", "dancehat": "DanceHAT"}
+
 
 def _fmt(value: float | None, spec: str) -> str:
     return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+
+
+def _percent(ratio: float | None, spec: str = ".1f") -> str:
+    return "-" if ratio is None else f"{format(100 * ratio, spec)} %"
+
+
+def _progress():
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
+
+    return Progress(
+        TextColumn("[bold]{task.fields[phase]}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("MSE {task.fields[mse]}  BCE {task.fields[bce]}  completion {task.fields[cr]}  "
+                   "stable {task.fields[stable]}"),
+        TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+        console=console,
+    )
 
 
 @app.command("train")
@@ -26,11 +45,11 @@ def train_command(
                                     help="Checkpoint folder (default: the user's checkpoints folder / ROBOT)."),
     epochs: int | None = typer.Option(None, "--epochs", min=0, help="Adversarial epochs (default 300)."),
     pretrain_epochs: int | None = typer.Option(None, "--pretrain-epochs", min=0,
-                                               help="Epochs of pre-training on L_sim alone (default 300)."),
+                                               help="Epochs of pre-training on L_sim alone (default 400)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
     force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
     seed: int = typer.Option(0, "--seed", help="Random seed (the same seed gives the same model)."),
-    threads: int | None = typer.Option(None, "--threads", min=1, help="CPU threads for torch and MuJoCo (default: all)."),
+    threads: int | None = typer.Option(None, "--threads", min=1, help="MuJoCo threads (default: all cores)."),
     json_out: bool = typer.Option(False, "--json", help="Print the training summary as JSON."),
 ) -> None:
     """Train the generator G and discriminator D for a robot (pre-training, then adversarial training)."""
@@ -43,12 +62,13 @@ def train_command(
     bot = load_robot(robot)
     folder = out if out is not None else user_checkpoints_dir() / bot.name
     state_file = folder / STATE_FILE
+    if folder.exists() and not folder.is_dir():
+        raise OutputExistsError(f"{folder} is a file; give a folder for the checkpoints")
     if resume and not state_file.is_file():
         raise CheckpointError(f"nothing to resume: {state_file} does not exist; start a training without --resume")
     if not resume and state_file.exists() and not force:
-        raise OutputExistsError(f"{folder} already holds a training; pass --resume to continue it or --force to start over")
-    if folder.exists() and not folder.is_dir():
-        raise OutputExistsError(f"{folder} is a file; give a folder for the checkpoints")
+        raise OutputExistsError(f"{folder} already holds a training; pass --resume to continue it "
+                                "or --force to start over")
     if resume:
         load_training_state(folder, bot)  # another robot's training: fail before the data is prepared
     dances = load_many(list(data), bot)
@@ -56,61 +76,55 @@ def train_command(
     if pretrain_epochs is not None:
         config.pretrain_epochs = pretrain_epochs
     trainer = Trainer(bot, dances, folder, config=config, resume=resume, epochs=epochs, threads=threads)
-    total = trainer.total_epochs
     console.print(f"{bot.name}: {len(dances)} dances, {sum(d.duration_s for d in dances):.1f} s of music; "
+                  f"base pose {100 * trainer.base_fraction:.0f} % of the way to the human posture; "
                   f"checkpoints in {folder}")
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    def phase() -> str:
+        return "pre-train" if trainer.pretrain_done < trainer.config.pretrain_epochs else "adversarial"
 
-    columns = [TextColumn("[bold]{task.fields[phase]}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("MSE {task.fields[mse]}  BCE {task.fields[bce]}  completion {task.fields[cr]}  "
-                          "stable {task.fields[stable]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
-    with Progress(*columns, console=console, transient=False) as progress:
-        task = progress.add_task("train", total=total, completed=trainer.done_epochs,
-                                 phase="pre-train" if trainer.pretrain_done < trainer.config.pretrain_epochs else "adversarial",
+    with _progress() as progress:
+        task = progress.add_task("train", total=trainer.total_epochs, completed=trainer.done_epochs, phase=phase(),
                                  mse="-", bce="-", cr="-", stable=trainer.stable_epochs)
 
         def on_epoch(rec: dict[str, Any]) -> None:
-            progress.update(task, completed=rec["epoch"],
-                            phase="pre-train" if rec["phase"] == "pretrain" else "adversarial",
-                            mse=_fmt(rec["mse"], ".4f"), bce=_fmt(rec.get("bce"), ".3f"),
-                            cr=_fmt(None if rec.get("completion_ratio") is None else 100 * rec["completion_ratio"], ".1f") + " %",
+            progress.update(task, completed=rec["epoch"], phase=phase(), mse=_fmt(rec["mse"], ".4f"),
+                            bce=_fmt(rec.get("bce"), ".3f"), cr=_percent(rec.get("completion_ratio")),
                             stable=rec.get("stable_epochs", 0))
 
         try:
             summary = trainer.run(on_epoch)
         except KeyboardInterrupt:
             progress.stop()
-            console.print(f"[yellow]interrupted[/yellow] after epoch {trainer.done_epochs}; "
-                          f"continue with: choreo train --robot {bot.name} --data ... --out {folder} --resume")
+            console.print(f"[yellow]interrupted[/yellow] after epoch {trainer.done_epochs} (saved); continue with "
+                          f"'choreo train --robot {bot.name} --data ... --out {folder} --resume'")
             raise typer.Exit(130) from None
-    result = {"robot": bot.name, "out": str(folder), "files": {
-        "model": str(folder / "model.pt"), "training_state": str(state_file),
-        "metrics": str(folder / "metrics.jsonl"), "plot": str(folder / "training.png")}, **summary}
+    files = {"model": folder / "model.pt", "training_state": state_file,
+             "metrics": folder / "metrics.jsonl", "plot": folder / "training.png"}
     if json_out:
-        emit_json(result)
+        emit_json({"robot": bot.name, "out": str(folder), "files": {k: str(v) for k, v in files.items()}, **summary})
         return
-    stable = summary["dancehat_stable"]
+    verdict = "" if summary["dancehat_stable"] else ", [red]not yet stable[/red]"
     console.print(
         f"done: {summary['pretrain_epochs']} pre-training + {summary['adversarial_epochs']} adversarial epochs in "
         f"{summary['elapsed_s']:.0f} s; {summary['stable_epochs']} stable epochs; DanceHAT model from epoch "
-        f"{summary['dancehat_epoch']} (MSE {_fmt(summary['dancehat_mse'], '.4f')}, completion "
-        f"{_fmt(None if summary['dancehat_completion_ratio'] is None else 100 * summary['dancehat_completion_ratio'], '.1f')} %"
-        f"{'' if stable else ', [red]not yet stable[/red]'})"
+        f"{summary['dancehat_epoch']} (MSE {_fmt(summary['dancehat_mse'], '.4f')}, "
+        f"completion {_percent(summary['dancehat_completion_ratio'])}{verdict})"
     )
-    console.print(f"model: {folder / 'model.pt'}  log: {folder / 'metrics.jsonl'}  plot: {folder / 'training.png'}")
+    console.print("  ".join(f"{k}: {v}" for k, v in files.items()))
 
 
 @app.command("evaluate")
 def evaluate_command(
     data: list[Path] = typer.Argument(..., help="Dataset folders, sequence folders or 'choreo prepare' outputs."),
     robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
-    checkpoint: Path | None = typer.Option(None, "--checkpoint", "-c",
-                                           help="model.pt or its folder (default: your trained model, else the shipped one)."),
+    checkpoint: Path | None = typer.Option(
+        None, "--checkpoint", "-c", help="model.pt or its folder (default: your trained model, else the shipped one)."),
     threads: int | None = typer.Option(None, "--threads", min=1, help="Simulation threads (default: all cores)."),
     json_out: bool = typer.Option(False, "--json", help="Print the results as JSON."),
 ) -> None:
     """Table II: Direct, G-only and DanceHAT on each dance (MSE, completion ratio, beat alignment, motion ratio)."""
+    from rich.console import Console
     from rich.table import Table
 
     from choreo.robot import load_robot
@@ -125,17 +139,13 @@ def evaluate_command(
     if json_out:
         emit_json(result)
         return
-    labels = {"direct": "Direct", "g_only": "G-only", "dancehat": "DanceHAT"}
     table = Table("dance", "method", "MSE rad²", "completion", "beat align", "motion ratio",
                   title=f"{bot.name}: {result['checkpoint']}")
     rows = [(r["name"], r["methods"]) for r in result["per_dance"]] + [("average", result["methods"])]
     for name, methods in rows:
         for k, m in enumerate(METHODS):
             s = methods[m]
-            table.add_row(name if k == 0 else "", labels[m], _fmt(s["mse"], ".4f"),
-                          _fmt(None if s["completion_ratio"] is None else 100 * s["completion_ratio"], ".2f") + " %",
-                          _fmt(s["beat_alignment"], ".3f"), _fmt(s["motion_ratio"], ".2f"),
-                          end_section=k == len(METHODS) - 1)
-    from rich.console import Console
-
+            table.add_row(name if k == 0 else "", _LABELS[m], _fmt(s["mse"], ".4f"),
+                          _percent(s["completion_ratio"], ".2f"), _fmt(s["beat_alignment"], ".3f"),
+                          _fmt(s["motion_ratio"], ".2f"), end_section=k == len(METHODS) - 1)
     Console().print(table)

@@ -53,7 +53,8 @@ def load_torch(path: Path, what: str) -> dict[str, Any]:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, OSError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError) as exc:
-        raise CheckpointError(f"{path} is not a readable choreo {what} ({type(exc).__name__}); retrain or re-copy it") from None
+        raise CheckpointError(
+            f"{path} is not a readable choreo {what} ({type(exc).__name__}); retrain or re-copy it") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT or data.get("kind") != what:
         raise CheckpointError(f"{path} is not a choreo {what}; give a file written by 'choreo train'")
     if int(data.get("version", 0)) > VERSION:
@@ -158,7 +159,8 @@ def load_model(path: Path, robot: Any | None = None) -> ModelCheckpoint:
         )
         ckpt.generator("dancehat" if "dancehat" in ckpt.generators else next(iter(ckpt.generators)))
     except (KeyError, TypeError, AttributeError, RuntimeError, ValueError) as exc:
-        raise CheckpointError(f"{path} is an incomplete choreo model ({type(exc).__name__}: {exc}); retrain it") from None
+        raise CheckpointError(
+            f"{path} is an incomplete choreo model ({type(exc).__name__}: {exc}); retrain it") from None
     if robot is not None:
         ckpt.check_robot(robot)
     return ckpt

@@ -63,7 +63,8 @@ def make_dance(name: str, features: np.ndarray, angles: np.ndarray, dof: int) ->
     features = np.asarray(features, dtype=np.float32)
     angles = np.asarray(angles, dtype=np.float64)
     if features.ndim != 2 or features.shape[1] != 18:
-        raise ChoreoError(f"dance {name}: music features must be (frames, 18), got {features.shape}; re-run 'choreo prepare'")
+        raise ChoreoError(f"dance {name}: music features must be (frames, 18), got {features.shape}; "
+                          "re-run 'choreo prepare'")
     if angles.ndim != 2 or angles.shape[1] != dof:
         raise ChoreoError(f"dance {name}: angles have {angles.shape[-1] if angles.ndim == 2 else '?'} joints, "
                           f"the robot {dof}; prepare the data for this robot (choreo prepare --robot)")

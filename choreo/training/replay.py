@@ -41,7 +41,8 @@ class ReplayBuffer:
         self.size = int(min(self.capacity, self.size + n))
         return slots
 
-    def batch(self, slots: np.ndarray, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def batch(self, slots: np.ndarray,
+              device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(angles (B, W, J), labels F_t (B, W), mask (B, W)) as float32 tensors."""
         t = np.arange(self.frames)[None, :]
         labels = (t >= self.fall[slots][:, None]).astype(np.float32)

@@ -24,14 +24,14 @@ def read_metrics_log(path: Path) -> list[dict[str, Any]]:
 
 def _spans(epochs: list[int], flags: list[bool]) -> list[tuple[float, float]]:
     """Contiguous runs of flagged epochs as (start, end) x-ranges."""
-    spans, start = [], None
-    for e, f in zip(epochs, flags):
+    spans: list[tuple[float, float]] = []
+    start: int | None = None
+    for k, (e, f) in enumerate(zip(epochs, flags)):
         if f and start is None:
             start = e
         if not f and start is not None:
-            spans.append((start - 0.5, prev + 0.5))
+            spans.append((start - 0.5, epochs[k - 1] + 0.5))
             start = None
-        prev = e
     if start is not None:
         spans.append((start - 0.5, epochs[-1] + 0.5))
     return spans

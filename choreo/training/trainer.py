@@ -42,7 +42,7 @@ from choreo.training import checkpoint as ckpt
 from choreo.training.data import TrainingDance
 from choreo.training.losses import BetaRule, discriminator_loss, similarity_loss, stability_loss
 from choreo.training.replay import ReplayBuffer
-from choreo.training.windows import build_windows, perturb, sample_windows
+from choreo.training.windows import blend_toward, build_windows, perturb, sample_windows
 
 LEG_CHAINS = ("left_leg", "right_leg")
 
@@ -52,13 +52,14 @@ class TrainConfig:
     """Hyper-parameters of a training (stored in the training state; a resume keeps them)."""
 
     seed: int = 0
-    pretrain_epochs: int = 300
+    pretrain_epochs: int = 400
     epochs: int = 300
     pretrain_lr: float = 3e-3
     g_lr: float = 2e-4
     gate_weight_lr: float = 2e-3
     gate_bias_lr: float = 3e-2
     gate_momentum: float = 0.5
+    gate_lr_after_stable: float = 0.3
     pose_stability_weight: float = 0.0
     base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
     d_lr: float = 2e-3
@@ -67,9 +68,8 @@ class TrainConfig:
     windows_per_epoch: int = 32
     start_fraction: float = 0.25
     hard_fraction: float = 0.35
-    perturbed_copies: int = 1
     buffer_size: int = 768
-    d_steps: int = 8
+    d_steps: int = 6
     d_batch: int = 64
     d_warmup_epochs: int = 10
     grad_clip: float = 1.0
@@ -78,7 +78,8 @@ class TrainConfig:
     epsilon: float = 1e-3
     channels: int = 64
     d_hidden: int = 64
-    threads: int = 0  # 0: all cores
+    threads: int = 0  # MuJoCo threads; 0: all cores
+    torch_threads: int = 0  # 0: 1 on machines with up to 4 cores, else min(4, cores / 2); fixed at the start
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -99,6 +100,14 @@ class TrainConfig:
     def resolved_threads(self) -> int:
         return self.threads if self.threads > 0 else max(1, os.cpu_count() or 1)
 
+    def resolved_torch_threads(self) -> int:
+        """Small convolutions and a GRU gain little from OpenMP threads and lose a lot when another
+        process (or MuJoCo's own threads) shares the cores, so small machines use one."""
+        if self.torch_threads > 0:
+            return self.torch_threads
+        cores = os.cpu_count() or 1
+        return 1 if cores <= 4 else min(4, cores // 2)
+
 
 @dataclass
 class EpochRecord:
@@ -118,6 +127,7 @@ class EpochRecord:
     stable_epochs: int = 0
     window_fall_rate: float | None = None
     leg_scale: float | None = None
+    blend_share: float | None = None
     gate_legs: float | None = None
     gate_body: float | None = None
     completion: list[float] = field(default_factory=list)
@@ -184,7 +194,8 @@ class Trainer:
         if threads is not None:
             self.config.threads = int(threads)
         cfg = self.config
-        configure_torch(cfg.resolved_threads(), cfg.seed)
+        cfg.torch_threads = cfg.resolved_torch_threads()  # stored, so a resume computes the same way
+        configure_torch(cfg.torch_threads, cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.beta = BetaRule(cfg.omega, cfg.delta, cfg.epsilon)
         J = robot.dof
@@ -221,6 +232,7 @@ class Trainer:
         self.best_epoch: int | None = None
         self.elapsed_s = 0.0
         self.leg_scale = 1.0
+        self.blend_share = 1.0
         self._gate_means = (math.nan, math.nan)
         self._sim: Simulator | None = None
         self.base_fraction = 0.0
@@ -340,9 +352,16 @@ class Trainer:
                                  cfg.start_fraction, cfg.hard_fraction, self.last_falls)
         win, valid = build_windows(stab_outs, windows, self.stand_t, cfg.ramp_frames, cfg.window_frames)
         win_np = win.detach().cpu().numpy().astype(np.float64)
-        variants = perturb(self.rng, win_np, self.base, self.robot.lower, self.robot.upper, self.legs,
-                           copies=cfg.perturbed_copies, leg_scale=(0.0, self.leg_scale))
-        var_valid = np.tile(valid, cfg.perturbed_copies)
+        # one variant per window: even ones scaled toward the base pose, odd ones blended toward p^H
+        with torch.no_grad():
+            human, _ = build_windows(self.targets, windows, self.stand_t, cfg.ramp_frames, cfg.window_frames)
+        scaled = perturb(self.rng, win_np, self.base, self.robot.lower, self.robot.upper, self.legs,
+                         leg_scale=(0.0, self.leg_scale))
+        blended = blend_toward(self.rng, win_np, human.cpu().numpy().astype(np.float64), self.legs,
+                               leg_share=self.blend_share)
+        kind = np.arange(len(win_np)) % 2  # 0: scaled, 1: blended
+        variants = np.where(kind[:, None, None] == 0, scaled, blended)
+        var_valid = valid.copy()
         full_np = [o.detach().cpu().numpy().astype(np.float64) for o in outs]
         clock.lap("generate")
 
@@ -361,7 +380,9 @@ class Trainer:
         falls = np.array([int(np.argmax(r.fallen)) if r.fell else self.buffer.frames for r in win_res], dtype=np.int64)
         all_windows = np.concatenate([win_np, variants], axis=0).astype(np.float32)
         slots = self.buffer.add(all_windows, np.concatenate([valid, var_valid]), falls)
-        self._adapt_leg_scale(falls[len(win_np):] >= self.buffer.frames)
+        stood = falls[len(win_np):] >= self.buffer.frames
+        self.leg_scale = _adapt(self.leg_scale, stood[kind == 0], 0.02, 1.5)
+        self.blend_share = _adapt(self.blend_share, stood[kind == 1], 0.02, 1.0)
 
         # D accuracy on the new windows before it learns them (does it generalise?)
         d_acc = self._window_accuracy(slots)
@@ -378,6 +399,9 @@ class Trainer:
         mse_value = float(sim_loss.detach())
         if stable:
             self.stable_epochs += 1
+            if self.stable_epochs == 1:  # found the boundary: from now on the gate moves more slowly
+                for group in self.opt_g.param_groups[1:]:
+                    group["lr"] *= cfg.gate_lr_after_stable
         key = (0.0 if stable else 1.0, -float(np.mean(completion)), mse_value)
         if self.best_key is None or key < self.best_key:
             # stable first, then the highest completion ratio, then the lowest MSE; the state that made this dance
@@ -397,22 +421,12 @@ class Trainer:
             "adversarial", self.done_epochs, mse_value, 0.0, bce=float(bce), stability_loss=float(stab.detach()),
             d_loss=d_loss, d_accuracy=d_acc, completion_ratio=float(np.mean(completion)),
             min_completion_ratio=float(np.min(completion)), stable=stable, stable_epochs=self.stable_epochs,
-            window_fall_rate=float(np.mean(falls[:len(win_np)] < self.buffer.frames)), leg_scale=round(self.leg_scale, 4),
+            window_fall_rate=float(np.mean(falls[:len(win_np)] < self.buffer.frames)),
+            leg_scale=round(self.leg_scale, 4), blend_share=round(self.blend_share, 4),
             gate_legs=round(self._gate_means[0], 4), gate_body=round(self._gate_means[1], 4),
             completion=[round(c, 5) for c in completion], timing=clock.laps,
         )
         return rec.to_dict()
-
-    def _adapt_leg_scale(self, variant_stood: np.ndarray) -> None:
-        """Keep about half the perturbed variants standing: their leg scale range follows the boundary."""
-        if variant_stood.size == 0:
-            return
-        share = float(np.mean(variant_stood))
-        if share < 0.35:
-            self.leg_scale *= 0.75
-        elif share > 0.65:
-            self.leg_scale *= 1.25
-        self.leg_scale = float(np.clip(self.leg_scale, 0.02, 1.5))
 
     def _window_accuracy(self, slots: np.ndarray) -> float:
         """Per-frame accuracy of D (threshold 0.5) on buffer slots."""
@@ -467,7 +481,8 @@ class Trainer:
             "last_falls": [-1 if f is None else int(f) for f in self.last_falls],
             "g_only": self.g_only_state, "best": self.best_state,
             "best_key": None if self.best_key is None else list(self.best_key), "best_epoch": self.best_epoch,
-            "elapsed_s": self.elapsed_s, "leg_scale": self.leg_scale, "base_fraction": self.base_fraction,
+            "elapsed_s": self.elapsed_s, "leg_scale": self.leg_scale,
+            "blend_share": self.blend_share, "base_fraction": self.base_fraction,
         }
 
     def _restore(self, s: dict[str, Any]) -> None:
@@ -490,6 +505,7 @@ class Trainer:
         self.best_epoch = s["best_epoch"]
         self.elapsed_s = float(s["elapsed_s"])
         self.leg_scale = float(s["leg_scale"])
+        self.blend_share = float(s["blend_share"])
         self.base_fraction = float(s["base_fraction"])
 
     def save(self) -> None:
@@ -523,6 +539,19 @@ class Trainer:
             "elapsed_s": round(self.elapsed_s, 3),
             "config": self.config.to_dict(),
         }
+
+
+def _adapt(value: float, stood: np.ndarray, low: float, high: float) -> float:
+    """Keep about half the variants standing: shrink the perturbation range when fewer than 35 %
+    stand, widen it when more than 65 % do."""
+    if stood.size == 0:
+        return value
+    share = float(np.mean(stood))
+    if share < 0.35:
+        value *= 0.75
+    elif share > 0.65:
+        value *= 1.25
+    return float(np.clip(value, low, high))
 
 
 class _Clock:

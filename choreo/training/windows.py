@@ -11,8 +11,10 @@ A window is ``ramp + length`` frames cut from G's output for one dance:
 - a *hard* window is a mid (or start) window placed so that a fall seen in the last full-dance
   simulation lies inside it.
 
-:func:`perturb` adds variants of each window scaled toward (or away from) the stand pose, legs
-and the rest of the body separately, so D sees both classes near its decision boundary.
+:func:`perturb` makes variants of a window scaled toward (or away from) G's base pose, and
+:func:`blend_toward` variants moved part of the way toward the human dance, legs and the rest of
+the body separately, so D sees both classes near its decision boundary along the two directions G
+moves in: closing its amplitude gate (toward the base) and imitating the human (toward p^H).
 """
 
 from __future__ import annotations
@@ -87,10 +89,10 @@ def build_windows(outputs: list[torch.Tensor], windows: list[Window], stand: tor
     return torch.stack(rows), np.asarray(valid, dtype=np.int64)
 
 
-def perturb(rng: np.random.Generator, windows: np.ndarray, stand: np.ndarray, lower: np.ndarray,
+def perturb(rng: np.random.Generator, windows: np.ndarray, base: np.ndarray, lower: np.ndarray,
             upper: np.ndarray, leg_mask: np.ndarray, copies: int = 1,
             leg_scale: tuple[float, float] = (0.0, 1.3), body_scale: tuple[float, float] = (0.3, 1.5)) -> np.ndarray:
-    """Variants (N * copies, W, J) of windows (N, W, J): ``stand + s (p - stand)``, clipped to the limits.
+    """Variants (N * copies, W, J) of windows (N, W, J): ``base + s (p - base)``, clipped to the limits.
 
     Half the variants scale all leg joints (``leg_mask`` (J,) bool) by one factor and the rest of the
     body by another; the other half scale every leg joint by its own factor, so D also learns which
@@ -104,5 +106,18 @@ def perturb(rng: np.random.Generator, windows: np.ndarray, stand: np.ndarray, lo
         s_leg = np.where(rng.random((n, 1, 1)) < 0.5, s_leg, per_joint)
         s_body = rng.uniform(*body_scale, size=(n, 1, 1))
         scale = np.where(leg_mask[None, None, :], s_leg, s_body)
-        out.append(np.clip(stand + scale * (windows - stand), lower, upper))
+        out.append(np.clip(base + scale * (windows - base), lower, upper))
     return np.concatenate(out, axis=0) if out else np.zeros((0,) + windows.shape[1:])
+
+
+def blend_toward(rng: np.random.Generator, windows: np.ndarray, targets: np.ndarray, leg_mask: np.ndarray,
+                 leg_share: float = 1.0) -> np.ndarray:
+    """Variants (N, W, J): ``p + u (p^H - p)`` for windows ``p`` and the human's ``p^H`` (N, W, J).
+
+    ``u`` is drawn per variant, in [0, ``leg_share``] for the leg joints and in [0, 1] for the rest.
+    """
+    n = windows.shape[0]
+    u_leg = rng.uniform(0.0, leg_share, size=(n, 1, 1))
+    u_body = rng.uniform(0.0, 1.0, size=(n, 1, 1))
+    u = np.where(leg_mask[None, None, :], u_leg, u_body)
+    return windows + u * (targets - windows)
