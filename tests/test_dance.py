@@ -129,3 +129,15 @@ def test_bad_inputs(tmp_path, calm_checkpoint, capsys):
         assert lines[-1].startswith("error:") and needle in lines[-1].lower(), (args, err)
         assert "Traceback" not in err
     assert existing.read_text() == "{}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot_name, suffix", [("nao", ".json"), ("op2", ".bin")])
+def test_demo_song_verifies_with_the_shipped_checkpoint(robot_name, suffix, tmp_path):
+    """The README's main job: the demo song, the shipped model, nothing else."""
+    robot = load_robot(robot_name)
+    out = tmp_path / f"dance{suffix}"
+    report = make_dance(DEMO, robot, out)
+    assert report.verified and report.completion_ratio == 1.0
+    assert Path(report.checkpoint).parent.name == robot_name
+    assert not simulate(robot, read_dance(out, robot)).fell
