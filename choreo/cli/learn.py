@@ -96,7 +96,7 @@ def train_command(
             summary = trainer.run(on_epoch)
         except KeyboardInterrupt:
             progress.stop()
-            console.print(f"[yellow]interrupted[/yellow] after epoch {trainer.done_epochs} (saved); continue with "
+            console.print(f"[yellow]interrupted[/yellow]; epochs 1-{trainer.saved_epochs} are saved; continue with "
                           f"'choreo train --robot {bot.name} --data ... --out {folder} --resume'")
             raise typer.Exit(130) from None
     files = {"model": folder / "model.pt", "training_state": state_file,

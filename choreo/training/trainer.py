@@ -242,6 +242,7 @@ class Trainer:
             self.base_fraction, base = self.choose_base_pose()
             self.G.set_base_pose(base)
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
+        self.saved_epochs = self.done_epochs
 
     def choose_base_pose(self) -> tuple[float, np.ndarray]:
         """The pose G's amplitude gate closes onto: ``stand + s (median human pose - stand)``.
@@ -293,6 +294,7 @@ class Trainer:
                 self.history.append(record)
                 t_save = time.perf_counter()
                 self.save()
+                self.saved_epochs = self.done_epochs
                 record.setdefault("timing", {})["save"] = round(time.perf_counter() - t_save, 4)
                 if callback is not None:
                     callback(record)
