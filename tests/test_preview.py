@@ -22,6 +22,7 @@ from choreo.preview import gl
 from choreo.preview.camera import camera_path
 from choreo.preview.motion import kinematic_poses, physics_poses
 from choreo.preview.overlay import Overlay, Patch
+from choreo.preview.video import BackgroundWriter
 from choreo.robot import load_robot
 from choreo.trajectory import Trajectory
 
@@ -187,6 +188,41 @@ def test_interrupted_render_leaves_nothing(work, nao):
         render_video(nao, Trajectory.load(work / "wave.npz"), out, _options(), progress=stop)
     assert not out.exists()
     assert not [p for p in work.iterdir() if p.name.startswith(".interrupted.mp4")]
+
+
+class _RecordingEncoder:
+    """Stands in for VideoEncoder.write: keeps copies of the frames, or fails at frame ``fail_at``."""
+
+    def __init__(self, fail_at: int | None = None) -> None:
+        self.frames: list[np.ndarray] = []
+        self.fail_at = fail_at
+
+    def write(self, frame: np.ndarray) -> None:
+        if len(self.frames) == self.fail_at:
+            raise RenderError("ffmpeg stopped while encoding: test")
+        time.sleep(0.002)  # slower than the producer, so buffers are reused while queued frames wait
+        self.frames.append(frame.copy())
+
+
+def test_background_writer_keeps_the_frame_order_while_reusing_buffers():
+    encoder = _RecordingEncoder()
+    with BackgroundWriter(encoder, (4, 6, 3), buffers=2) as writer:
+        for i in range(40):
+            buffer = writer.buffer()
+            buffer[:] = i
+            writer.submit(buffer)
+    assert [int(f[0, 0, 0]) for f in encoder.frames] == list(range(40))
+
+
+def test_background_writer_raises_the_encoders_error_in_the_caller():
+    encoder = _RecordingEncoder(fail_at=3)
+    with pytest.raises(RenderError, match="ffmpeg stopped"):
+        with BackgroundWriter(encoder, (4, 6, 3), buffers=2) as writer:
+            for i in range(100):
+                buffer = writer.buffer()
+                buffer[:] = i
+                writer.submit(buffer)
+    assert len(encoder.frames) == 3
 
 
 @pytest.mark.slow

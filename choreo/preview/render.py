@@ -27,7 +27,7 @@ from choreo.preview.human import SkeletonPanel, load_human
 from choreo.preview.look import DEFAULT_QUALITY, apply_flags, quality, render_model, visual_faces
 from choreo.preview.motion import kinematic_poses, physics_poses, pose_sequence
 from choreo.preview.overlay import Overlay
-from choreo.preview.video import VideoEncoder, check_audio
+from choreo.preview.video import BackgroundWriter, VideoEncoder, check_audio
 from choreo.robot.model import Robot
 from choreo.trajectory import Trajectory
 
@@ -143,16 +143,16 @@ def render_video(robot: Robot, trajectory: Trajectory | None, output: Path, opti
 
 
 def _render_frames(maker: _FrameMaker, encoder: VideoEncoder, n: int, progress: Progress | None) -> None:
-    """Render and pipe the frames one by one into one buffer.
+    """Render the frames while a writer thread pipes the previous ones to ffmpeg.
 
-    (A writer thread that pipes frame i while frame i + 1 renders was slower here: ffmpeg and
-    Mesa's threads already keep both cores busy.)
+    The overlap matters on 2 cores: piping a 1280x720 frame waits for ffmpeg, and Mesa's
+    rasterizer threads wait for nothing but the CPU (docs/performance.md, Preview).
     """
-    buffer = maker.new_buffer()
-    for i in range(n):
-        encoder.write(maker.frame(i, buffer))
-        if progress is not None:
-            progress(i + 1, n)
+    with BackgroundWriter(encoder, (maker.height, maker.width, 3)) as writer:
+        for i in range(n):
+            writer.submit(maker.frame(i, writer.buffer()))
+            if progress is not None:
+                progress(i + 1, n)
 
 
 def render_still(robot: Robot, trajectory: Trajectory | None, output: Path, at_s: float | None = None,

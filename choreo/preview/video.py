@@ -8,8 +8,10 @@ output and renamed onto it only when ffmpeg has finished cleanly, so an interrup
 from __future__ import annotations
 
 import contextlib
+import queue
 import subprocess
 import tempfile
+import threading
 from pathlib import Path
 from types import TracebackType
 
@@ -148,6 +150,68 @@ class VideoEncoder:
                 with contextlib.suppress(OSError):
                     self._proc.stdin.close()
         self._stack.__exit__(type(exc), exc, exc.__traceback__)
+
+
+class BackgroundWriter:
+    """Feeds a :class:`VideoEncoder` from a thread, so frame i + 1 renders while frame i is piped.
+
+    Frames live in a small pool of ``buffers`` arrays of ``shape`` uint8: take one with
+    :meth:`buffer`, fill it, hand it over with :meth:`submit`. An error in the writer thread (ffmpeg
+    stopped) is raised in the caller at the next :meth:`buffer` or on exit. Use as a context manager.
+    """
+
+    def __init__(self, encoder: VideoEncoder, shape: tuple[int, ...], buffers: int = 3) -> None:
+        self.encoder = encoder
+        self._free: queue.Queue[np.ndarray] = queue.Queue()
+        for _ in range(max(2, int(buffers))):
+            self._free.put(np.zeros(shape, dtype=np.uint8))
+        self._full: queue.Queue[np.ndarray | None] = queue.Queue()
+        self._error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="choreo-video-writer", daemon=True)
+
+    def __enter__(self) -> BackgroundWriter:
+        self._thread.start()
+        return self
+
+    def buffer(self) -> np.ndarray:
+        """A free frame buffer (waits while all of them are queued)."""
+        while True:
+            self._raise_error()
+            try:
+                return self._free.get(timeout=0.5)
+            except queue.Empty:
+                continue
+
+    def submit(self, frame: np.ndarray) -> None:
+        """Queue a buffer from :meth:`buffer`, now holding a frame, for writing."""
+        self._full.put(frame)
+
+    def _run(self) -> None:
+        while True:
+            frame = self._full.get()
+            if frame is None or self._stop.is_set():
+                return
+            try:
+                self.encoder.write(frame)
+            except BaseException as exc:  # handed to the caller
+                self._error = exc
+                return
+            self._free.put(frame)
+
+    def _raise_error(self) -> None:
+        if self._error is not None:
+            raise self._error
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self._full.put(None)
+        if exc is not None:
+            self._stop.set()  # the frames still queued are dropped; the encoder discards the video
+            self._thread.join(timeout=5.0)  # a write blocked on a stuck ffmpeg ends when the encoder kills it
+            return
+        self._thread.join()
+        self._raise_error()
 
 
 def probe(path: Path) -> dict[str, object]:
