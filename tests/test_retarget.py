@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 import warnings
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from choreo.dataset import is_prepared, load_prepared, prepare
 from choreo.errors import ChoreoError
 from choreo.human import HumanMotion
 from choreo.human.tang import load_tang
-from choreo.retarget import Retargeter, limb_errors
+from choreo.retarget import RetargetOptions, Retargeter, limb_errors
 from choreo.retarget.kinematics import RobotKinematics
 from choreo.retarget.quality import human_from_robot
 from choreo.robot import Robot, load_robot
@@ -121,8 +122,13 @@ def high_frequency(angles: np.ndarray) -> float:
     return float(np.abs(angles - uniform_filter1d(angles, 5, axis=0, mode="nearest"))[3:-3].max())
 
 
+#: The solver alone: random poses roll the ankles and turn the head, which the feet-flat prior and
+#: the pull of unseen joints towards the stand pose would (rightly) undo.
+NO_SOLE_PRIOR = RetargetOptions(segment_weights={"left_sole": 0.0, "right_sole": 0.0}, unseen_posture=0.0)
+
+
 def round_trip(robot: Robot, seed: int = 1, frames: int = 300):
-    retargeter = Retargeter(robot)
+    retargeter = Retargeter(robot, NO_SOLE_PRIOR)
     truth = smooth_random_angles(robot, frames, seed)
     human = human_from_robot(retargeter, truth)
     return retargeter, truth, human, retargeter.solve(human)
@@ -205,20 +211,36 @@ def test_real_dance_stays_within_limits_and_is_smooth(name, r8_clip):
 def test_noisy_still_pose_does_not_jitter(name):
     """Mocap noise (5 mm per joint per frame) on a still pose must not shake the robot."""
     robot = load_robot(name)
-    retargeter = Retargeter(robot)
+    retargeter = Retargeter(robot, NO_SOLE_PRIOR)
     pose = smooth_random_angles(robot, 2, seed=7)[:1].repeat(200, axis=0)
     human = human_from_robot(retargeter, pose)
     noisy = HumanMotion(human.positions + np.random.default_rng(0).normal(0, 0.005, human.positions.shape))
     angles = retargeter.solve(noisy)
     # without the trajectory smoothing terms the same noise shows as jitter (the test can fail)
-    from choreo.retarget import RetargetOptions
-
-    raw = Retargeter(robot, RetargetOptions(lambda_vel=0.0, lambda_acc=0.0)).solve(noisy)
+    raw = Retargeter(robot, replace(NO_SOLE_PRIOR, lambda_vel=0.0, lambda_acc=0.0)).solve(noisy)
     shake, raw_shake = high_frequency(angles), high_frequency(raw)
     assert shake < 0.006 and raw_shake > 20 * shake  # noise alone moves a segment ~1 deg = 0.017 rad
     assert jitter(raw, speed=0.002) > 10 and jitter(angles, speed=0.002) == 0
     seen = [j for j, n in enumerate(robot.joint_names) if n not in UNOBSERVABLE[name]]
     assert np.abs(angles - pose)[:, seen].mean() < 0.03
+
+
+@pytest.mark.parametrize("name", ["nao", "op2"])
+def test_feet_stay_flat_and_unseen_joints_stay_home_on_a_real_dance(name, r8_clip):
+    """The dancer's heel -> toe line leaves the foot's roll free: without the sole prior the solver
+    rolls the ankles to mimic toe-out; with it the soles stay level and the ankles roll little."""
+    robot = load_robot(name)
+    retargeter = Retargeter(robot)
+    assert {"left_sole", "right_sole"} <= set(retargeter.segments)
+    angles = retargeter.solve(r8_clip)
+    free = Retargeter(robot, NO_SOLE_PRIOR).solve(r8_clip)
+    roll = [j for j, n in enumerate(robot.joint_names) if "ank" in n.lower() and "roll" in n.lower()]
+    assert len(roll) == 2
+    assert angles[:, roll].std(axis=0).max() < 0.2 < free[:, roll].std(axis=0).max()
+    tilt = {e.segment: e.mean_deg for e in limb_errors(retargeter, r8_clip, angles)}
+    assert tilt["left_sole"] < 8.0 and tilt["right_sole"] < 8.0  # deg between the sole normal and the vertical
+    head = [j for j, n in enumerate(robot.joint_names) if n in UNOBSERVABLE[name]]
+    assert np.abs(angles[:, head] - robot.stand_pose[head]).mean() < 0.3
 
 
 def test_first_frame_starts_from_the_stand_pose(r8_clip):

@@ -39,15 +39,19 @@ class RobotKinematics:
     joints follow their source; model joints outside ``robot.toml`` stay at 0.
     """
 
-    def __init__(self, robot: Robot, points: list[str] | tuple[str, ...]) -> None:
+    def __init__(self, robot: Robot, points: list[str] | tuple[str, ...],
+                 derived: dict[str, tuple[str, np.ndarray]] | None = None) -> None:
+        """``points``: body or site names. ``derived``: extra points, name -> (a point of ``points``,
+        offset (3,) m in the root frame at the robot's stand pose), carried by that point's body."""
         import pinocchio as pin
 
         self.robot = robot
         model = robot.pin_model
-        self.point_names = tuple(dict.fromkeys(points))
+        derived = dict(derived or {})
+        self.point_names = tuple(dict.fromkeys(list(points) + list(derived)))
         attach: dict[str, tuple[int, np.ndarray]] = {}  # point -> (pinocchio joint id, offset)
         for name in self.point_names:
-            attach[name] = _attach_point(robot, model, name)
+            attach[name] = _attach_point(robot, model, derived[name][0] if name in derived else name)
 
         # The joints on the paths from the root to the points, in topological order. A Pinocchio
         # joint may be a composite (several MJCF joints in one body): it is expanded into its
@@ -87,6 +91,13 @@ class RobotKinematics:
 
         self._point_joint = np.array([last.get(attach[n][0], -1) for n in self.point_names])
         self._point_offset = np.array([attach[n][1] for n in self.point_names])
+        if derived:
+            rotations = self._frames(self.joint_values(robot.stand_pose[None]))[0]
+            for name, (_, offset) in derived.items():
+                p = self.point_index(name)
+                k = self._point_joint[p]
+                rot = np.eye(3) if k < 0 else rotations[k, 0]
+                self._point_offset[p] = self._point_offset[p] + rot.T @ np.asarray(offset, dtype=float)
         # ancestors[p] = joint indices that move point p
         self.ancestors: list[list[int]] = []
         for k in self._point_joint:
@@ -109,7 +120,18 @@ class RobotKinematics:
 
     def forward(self, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """FK for angles (T, J): point positions (T, P, 3), joint origins (T, n, 3), world axes (T, n, 3)."""
-        values = self.joint_values(angles)
+        rot, origin, axes = self._frames(self.joint_values(angles))
+        t = rot.shape[1]
+        pts = np.empty((t, len(self.point_names), 3))
+        for p, k in enumerate(self._point_joint):
+            if k < 0:
+                pts[:, p] = self._point_offset[p]
+            else:
+                pts[:, p] = origin[k] + _matvec(rot[k], self._point_offset[p])
+        return pts, origin.transpose(1, 0, 2), axes.transpose(1, 0, 2)
+
+    def _frames(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint frames for model joint values (T, n): rotations (n, T, 3, 3), origins and axes (n, T, 3)."""
         t = values.shape[0]
         n = len(self.joints)
         rot = np.empty((n, t, 3, 3))
@@ -138,13 +160,7 @@ class RobotKinematics:
             else:
                 rot[k] = r_place
                 origin[k] = o
-        pts = np.empty((t, len(self.point_names), 3))
-        for p, k in enumerate(self._point_joint):
-            if k < 0:
-                pts[:, p] = self._point_offset[p]
-            else:
-                pts[:, p] = origin[k] + _matvec(rot[k], self._point_offset[p])
-        return pts, origin.transpose(1, 0, 2), axes.transpose(1, 0, 2)
+        return rot, origin, axes
 
     def point_jacobians(self, points: np.ndarray, origins: np.ndarray, axes: np.ndarray,
                         point: int, columns: list[int]) -> np.ndarray:

@@ -35,7 +35,15 @@ from choreo.trajectory import Trajectory
 #: robot (NAO's elbow bends 88 deg, a dancer's up to 150 deg), the upper arm keeps its direction
 #: instead of both segments sharing the error (docs/retargeting.md, "Weights").
 DEFAULT_WEIGHTS = {"upper_arm": 1.0, "thigh": 1.0, "torso": 1.0, "head": 1.0,
-                   "forearm": 0.3, "shin": 0.5, "foot": 0.3}
+                   "forearm": 0.3, "shin": 0.5, "foot": 0.3, "sole": 1.0}
+SOLE_SEGMENTS = {f"{side}_sole": f"{side}_foot" for side in ("left", "right")}
+"""Virtual segments: the up axis of each foot, whose target is the floor's normal (feet flat).
+
+The dancer's heel -> toe line fixes the foot's pitch but not its roll about that line, which the
+solver would otherwise spend on mimicking toe-out (NAO rolled its ankles by 0.42 rad std on the
+Tang dances). A robot stands only on a flat sole, so the sole's normal is asked to stay vertical;
+the foot segment's lower weight still lets the foot pitch where the dancer rises on the toes."""
+SOLE_LENGTH_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -48,6 +56,8 @@ class RetargetOptions:
     lambda_vel: float = 1.0  # weight of |q_{t+1} - q_t|^2 (rad per frame)
     lambda_acc: float = 50.0  # weight of |q_{t+1} - 2 q_t + q_{t-1}|^2: a ~6 Hz low-pass
     posture: float = 1e-3  # pull towards the stand pose; only decides otherwise free joints
+    unseen_posture: float = 0.5  # pull of joints no segment sees at the stand pose (NAO's HeadYaw)
+    unseen_below: float = 0.1  # such a joint turns every segment by less than this (rad per rad, weighted)
     damping: float = 1e-3  # Levenberg damping added to the diagonal
     max_step: float = 0.6  # rad: largest change of one joint per Gauss-Newton step and frame
     blend_in_s: float = 0.0  # blend from the stand pose over the first seconds (0: none)
@@ -82,15 +92,22 @@ class Retargeter:
             )
         self.mapping = mapping
         points = [p for pair in mapping.values() for p in pair]
-        self.kin = RobotKinematics(robot, points)
-        self._seg_points = {s: (self.kin.point_index(a), self.kin.point_index(b)) for s, (a, b) in mapping.items()}
+        weights = {s: self.options.segment_weights.get(s, DEFAULT_WEIGHTS.get(s.split("_", 1)[-1], 1.0))
+                   for s in (*SEGMENTS, *SOLE_SEGMENTS)}
+        up = self._world_up_in_root()
+        soles = {sole: mapping[foot][1] for sole, foot in SOLE_SEGMENTS.items()
+                 if foot in mapping and weights[sole] > 0}  # sole -> the foot's toe point
+        self.kin = RobotKinematics(robot, points, derived={f"{sole}_up": (toe, SOLE_LENGTH_M * up)
+                                                           for sole, toe in soles.items()})
+        pairs = {**mapping, **{sole: (toe, f"{sole}_up") for sole, toe in soles.items()}}
+        self._seg_points = {s: (self.kin.point_index(a), self.kin.point_index(b)) for s, (a, b) in pairs.items()}
         self.turning = self._turning_joints()
-        self.segments = tuple(s for s in SEGMENTS if s in mapping and self.turning[s])
+        self.segments = tuple(s for s in (*SEGMENTS, *soles) if s in pairs and self.turning[s])
         self.groups = _group(self.segments, self.turning)
-        self.weights = {s: self.options.segment_weights.get(s, DEFAULT_WEIGHTS.get(s.split("_", 1)[-1], 1.0))
-                        for s in self.segments}
+        self.weights = {s: weights[s] for s in self.segments}
         self.torso_moves = "torso" in self.segments
         self.reference = self._robot_reference()
+        self.posture = self._posture_weights()
 
     def _turning_joints(self) -> dict[str, set[int]]:
         """Robot joints that change each mapped segment's direction (numerically, at a few poses)."""
@@ -110,6 +127,25 @@ class Retargeter:
             jac = jac - d[:, :, None] * (d[:, :, None] * jac).sum(axis=1)[:, None, :]
             out[s] = {j for j in cols if np.abs(jac[:, :, j]).max() > 1e-9 * max(1.0, float(length.max()))}
         return out
+
+    def _posture_weights(self) -> np.ndarray:
+        """Pull (J,) towards the stand pose: :attr:`RetargetOptions.unseen_posture` for joints that
+        barely turn any segment at the stand pose, whose angle the targets cannot tell; else ``posture``."""
+        stand = np.clip(self.robot.stand_pose, self.robot.lower, self.robot.upper)[None]
+        pts, origins, axes = self.kin.forward(stand)
+        cols = list(range(self.robot.dof))
+        seen = np.zeros(self.robot.dof)
+        for s in self.segments:
+            a, b = self._seg_points[s]
+            diff = pts[:, b] - pts[:, a]
+            length = max(float(np.linalg.norm(diff)), 1e-9)
+            d = diff / length
+            jac = (self.kin.point_jacobians(pts, origins, axes, b, cols)
+                   - self.kin.point_jacobians(pts, origins, axes, a, cols))
+            jac = (jac - d[:, :, None] * (d[:, :, None] * jac).sum(axis=1)[:, None, :]) / length
+            seen = np.maximum(seen, np.sqrt(self.weights[s]) * np.linalg.norm(jac[0], axis=0))
+        opts = self.options
+        return np.where(seen < opts.unseen_below, opts.posture + opts.unseen_posture, opts.posture)
 
     # --- frames ------------------------------------------------------------------------------
     def _robot_reference(self) -> np.ndarray:
@@ -153,8 +189,10 @@ class Retargeter:
 
     def targets(self, human: HumanMotion) -> dict[str, np.ndarray]:
         """Target unit directions (T, 3) in the robot root frame, per solved segment."""
-        local = human.directions_in(self.human_frame(human))
-        return {s: local[s] @ self.reference.T for s in self.segments}
+        frame = self.human_frame(human)
+        local = human.directions_in(frame)
+        floor_normal = frame[:, 2, :]  # world z in the human frame (T, 3): the soles' target
+        return {s: (floor_normal if s in SOLE_SEGMENTS else local[s]) @ self.reference.T for s in self.segments}
 
     def directions(self, angles: np.ndarray) -> dict[str, np.ndarray]:
         """Robot segment unit directions (T, 3) in the root frame for angles (T, J)."""
@@ -247,8 +285,8 @@ class Retargeter:
                 err = np.concatenate(errs, axis=1)  # (T, 3 S)
                 jac_t = jac.transpose(0, 2, 1)
                 hess = jac_t @ jac
-                hess[:, range(n), range(n)] += opts.posture
-                grad = (jac_t @ err[:, :, None])[:, :, 0] + opts.posture * (x - stand[cols])
+                hess[:, range(n), range(n)] += self.posture[cols]
+                grad = (jac_t @ err[:, :, None])[:, :, 0] + self.posture[cols] * (x - stand[cols])
                 # pin joints at a limit that the gradient pushes outwards
                 tgrad = grad + _temporal_gradient(x, diagonals)
                 at_low = (x <= lower[cols] + 1e-9) & (tgrad > 0)

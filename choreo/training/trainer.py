@@ -61,7 +61,8 @@ class TrainConfig:
     gate_momentum: float = 0.5
     gate_lr_after_stable: float = 0.3
     pose_stability_weight: float = 0.0
-    base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
+    base_fractions: tuple[float, ...] = (0.5, 0.25)
+    base_margin: float = 0.15  # the base must stand with this share of the human leg motion on top
     d_lr: float = 2e-3
     window_s: float = 4.0
     ramp_s: float = 1.0
@@ -248,14 +249,18 @@ class Trainer:
         """The pose G's amplitude gate closes onto: ``stand + s (median human pose - stand)``.
 
         ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
-        every training dance with its legs held at that pose (the rest of the body dancing p^H);
-        0 (the stand pose) if none does. A base nearer the human posture lowers the MSE floor.
+        every training dance with its legs at that pose plus ``base_margin`` of the human leg
+        motion (the rest of the body dancing p^H); 0 (the stand pose) if none does. A base nearer
+        the human posture lowers the MSE floor; the margin leaves the gate room to open (a base
+        that stands only with the legs frozen kept NAO's completion near 30 % for 230 epochs).
         """
         median = np.median(np.concatenate([d.angles for d in self.dances], axis=0), axis=0)
         names = self.robot.joint_names
+        margin = self.config.base_margin
         for s in sorted(self.config.base_fractions, reverse=True):
             base = np.clip(self.stand + s * (median - self.stand), self.robot.lower, self.robot.upper)
-            trajs = [Trajectory.from_fps(names, np.where(self.legs, base, d.angles)) for d in self.dances]
+            trajs = [Trajectory.from_fps(names, np.where(self.legs, base + margin * (d.angles - base), d.angles))
+                     for d in self.dances]
             if all(not r.fell for r in self.simulator.play_many(trajs)):
                 return float(s), base
         return 0.0, self.stand.copy()
