@@ -69,7 +69,8 @@ class TrainConfig:
     start_fraction: float = 0.25
     hard_fraction: float = 0.35
     buffer_size: int = 768
-    d_steps: int = 6
+    human_variant_share: float = 0.0  # share of the variants blended toward p^H (the rest: toward the base)
+    d_steps: int = 8
     d_batch: int = 64
     d_warmup_epochs: int = 10
     grad_clip: float = 1.0
@@ -361,7 +362,8 @@ class Trainer:
                          leg_scale=(0.0, self.leg_scale))
         blended = blend_toward(self.rng, win_np, human.cpu().numpy().astype(np.float64), self.legs,
                                leg_share=self.blend_share)
-        kind = np.arange(len(win_np)) % 2  # 0: scaled, 1: blended
+        every = round(1.0 / cfg.human_variant_share) if cfg.human_variant_share > 0 else 0
+        kind = ((np.arange(len(win_np)) % every) == every - 1).astype(int) if every else np.zeros(len(win_np), int)
         variants = np.where(kind[:, None, None] == 0, scaled, blended)
         var_valid = valid.copy()
         full_np = [o.detach().cpu().numpy().astype(np.float64) for o in outs]
