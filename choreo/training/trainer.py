@@ -355,16 +355,18 @@ class Trainer:
                                  cfg.start_fraction, cfg.hard_fraction, self.last_falls)
         win, valid = build_windows(stab_outs, windows, self.stand_t, cfg.ramp_frames, cfg.window_frames)
         win_np = win.detach().cpu().numpy().astype(np.float64)
-        # one variant per window: even ones scaled toward the base pose, odd ones blended toward p^H
-        with torch.no_grad():
-            human, _ = build_windows(self.targets, windows, self.stand_t, cfg.ramp_frames, cfg.window_frames)
-        scaled = perturb(self.rng, win_np, self.base, self.robot.lower, self.robot.upper, self.legs,
-                         leg_scale=(0.0, self.leg_scale))
-        blended = blend_toward(self.rng, win_np, human.cpu().numpy().astype(np.float64), self.legs,
-                               leg_share=self.blend_share)
-        every = round(1.0 / cfg.human_variant_share) if cfg.human_variant_share > 0 else 0
-        kind = ((np.arange(len(win_np)) % every) == every - 1).astype(int) if every else np.zeros(len(win_np), int)
-        variants = np.where(kind[:, None, None] == 0, scaled, blended)
+        # one variant per window: scaled toward the base pose (kind 0), or, for a share
+        # ``human_variant_share`` of them spread evenly (0.5: the odd ones), blended toward p^H (kind 1)
+        i = np.arange(len(win_np))
+        kind = (np.floor((i + 1) * cfg.human_variant_share) > np.floor(i * cfg.human_variant_share)).astype(int)
+        variants = perturb(self.rng, win_np, self.base, self.robot.lower, self.robot.upper, self.legs,
+                           leg_scale=(0.0, self.leg_scale))
+        if kind.any():
+            with torch.no_grad():
+                human, _ = build_windows(self.targets, windows, self.stand_t, cfg.ramp_frames, cfg.window_frames)
+            blended = blend_toward(self.rng, win_np, human.cpu().numpy().astype(np.float64), self.legs,
+                                   leg_share=self.blend_share)
+            variants = np.where(kind[:, None, None] == 0, variants, blended)
         var_valid = valid.copy()
         full_np = [o.detach().cpu().numpy().astype(np.float64) for o in outs]
         clock.lap("generate")
