@@ -351,3 +351,28 @@ def test_no_backend_at_all_names_packages(monkeypatch):
 def test_system_packages_file_lists_what_rendering_needs():
     listed = (DATA.parent.parent / ".ci" / "system-packages.txt").read_text().split()
     assert set(gl.system_packages()) <= set(listed)
+
+
+def test_fast_look_draws_the_grid_without_a_floor_surface(nao):
+    from choreo.preview.look import quality, render_model
+
+    def geoms(name: str) -> set[str]:
+        model = render_model(nao, 64, 64, quality(name))
+        return {model.geom(i).name for i in range(model.ngeom) if model.geom_group[i] <= 2}
+
+    fast, high = geoms("fast"), geoms("high")
+    assert "choreo_floor_grid" in fast and "choreo_floor_look" not in fast
+    assert {"choreo_floor_grid", "choreo_floor_look"} <= high
+
+
+def test_rasterizer_threads_leave_a_users_setting_alone(monkeypatch):
+    assert gl.rasterizer_threads(0.5, cores=2) == 1
+    assert gl.rasterizer_threads(0.5, cores=8) == 4
+    assert gl.rasterizer_threads(1.0, cores=1) == 1
+    monkeypatch.setattr(gl, "_USER_LP_THREADS", False)
+    monkeypatch.setenv("LP_NUM_THREADS", "7")
+    gl.set_rasterizer_threads(3)
+    assert gl.os.environ["LP_NUM_THREADS"] == "3"
+    monkeypatch.setattr(gl, "_USER_LP_THREADS", True)
+    gl.set_rasterizer_threads(1)
+    assert gl.os.environ["LP_NUM_THREADS"] == "3"

@@ -54,6 +54,10 @@ _user_backend: str | None = None
 _probe_errors: dict[str, str] = {}
 
 
+_USER_LP_THREADS = "LP_NUM_THREADS" in os.environ
+"""Whether the user chose llvmpipe's thread count (then choreo leaves it alone)."""
+
+
 def probe(backend: str, timeout_s: float = 60.0) -> str | None:
     """Try ``backend`` in a fresh interpreter. Returns ``None`` if it renders, else the last error line."""
     env = {**os.environ, "MUJOCO_GL": backend}
@@ -101,6 +105,22 @@ def _failure(backend: str, message: str) -> str:
 
 def _chosen_by_user() -> bool:
     return _user_backend is not None
+
+
+def rasterizer_threads(core_share: float = 1.0, cores: int | None = None) -> int:
+    """Threads for Mesa's llvmpipe rasterizer: ``core_share`` of the cores, at least 1."""
+    if cores is None:
+        cores = os.cpu_count() or 1
+    return max(1, int(cores * core_share))
+
+
+def set_rasterizer_threads(threads: int) -> None:
+    """Set ``LP_NUM_THREADS`` for the GL contexts made from now on, unless the user set it.
+
+    Mesa reads it when a process makes its first GL context; hardware drivers ignore it.
+    """
+    if not _USER_LP_THREADS:
+        os.environ["LP_NUM_THREADS"] = str(int(threads))
 
 
 def activate(backend: str) -> None:

@@ -27,11 +27,14 @@ class Quality:
     reflections: bool
     multisamples: int
     sky: bool  # gradient skybox (else a dark background)
+    floor: bool = True  # a floor surface under the grid lines (else the lines on the background)
     slices: int = 28  # MuJoCo's numslices for spheres, capsules, cylinders (numstacks = slices // 2 + 1)
+    core_share: float = 1.0  # share of the cores for Mesa's rasterizer threads (the rest: x264, the writer)
 
 
 QUALITIES = {
-    "fast": Quality("fast", shadows=False, reflections=False, multisamples=0, sky=False, slices=18),
+    "fast": Quality("fast", shadows=False, reflections=False, multisamples=0, sky=False, floor=False, slices=18,
+                    core_share=0.5),
     "high": Quality("high", shadows=True, reflections=False, multisamples=4, sky=True, slices=28),
 }
 DEFAULT_QUALITY = "fast"
@@ -52,7 +55,8 @@ def render_model(robot: Robot, width: int, height: int, look: Quality) -> mujoco
     floor = spec.geom(FLOOR_NAME)
     if floor is not None:
         # the spotlight of ``high`` needs floor vertices inside its cone (MuJoCo lights per vertex)
-        _grid_floor(spec, floor, cell, half=max(3.0, 8.0 * robot.height_m), segments=48 if look.shadows else 4)
+        _grid_floor(spec, floor, cell, half=max(3.0, 8.0 * robot.height_m), segments=48 if look.shadows else 4,
+                    surface=look.floor)
     if look.sky:
         spec.add_texture(name="choreo_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
                          builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.42, 0.50, 0.60],
@@ -96,21 +100,24 @@ def _shadow_light(spec: mujoco.MjSpec, height_m: float) -> None:
     light.specular = [0.2, 0.2, 0.2]
 
 
-def _grid_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, half: float, segments: int) -> None:
+def _grid_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, half: float, segments: int,
+                surface: bool = True) -> None:
     """A finite floor (``2 half`` m square) with grid lines every ``cell`` m, as two meshes.
 
-    Mesa's software renderer pays mostly per draw call and per textured pixel: one floor mesh and one
-    mesh holding every grid line cost about as much as a bare floor (docs/performance.md), while
-    one box per line or a texture would cost several milliseconds a frame. Both meshes are
-    subdivided into ``segments`` pieces a side because MuJoCo lights per vertex: a spotlight must
-    find vertices inside its cone to light the floor.
+    Mesa's software renderer pays mostly per draw call and per covered pixel: one mesh holding
+    every grid line costs about a millisecond, while one box per line or a texture would cost
+    several milliseconds a frame. The floor surface (``surface``) covers half the picture and costs
+    about 2.3 ms of CPU a frame at 1280x720 (docs/performance.md), so the ``fast`` look leaves it
+    out and draws the lines on the dark background. Both meshes are subdivided into ``segments``
+    pieces a side because MuJoCo lights per vertex: a spotlight must find vertices inside its cone.
     """
     floor.group = HIDDEN_GROUP  # the physics floor stays; its look is replaced by the meshes below
     edges = np.linspace(-half, half, segments + 1)
-    xs, ys = np.meshgrid(edges, edges, indexing="ij")
-    quad = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
-    _add_flat_mesh(spec, "choreo_floor_look", quad, _grid_faces(segments, segments), z=0.0,
-                   rgba=[0.20, 0.22, 0.25, 1.0])
+    if surface:
+        xs, ys = np.meshgrid(edges, edges, indexing="ij")
+        quad = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
+        _add_flat_mesh(spec, "choreo_floor_look", quad, _grid_faces(segments, segments), z=0.0,
+                       rgba=[0.20, 0.22, 0.25, 1.0])
     ks = np.arange(-np.floor(half / cell), np.floor(half / cell) + 1) * cell
     width = max(0.0025, cell / 80.0)
     vertices, faces = [], []

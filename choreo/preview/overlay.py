@@ -157,9 +157,9 @@ class Overlay:
     def _draw_timeline(self, frame: np.ndarray, t: float) -> None:
         x0, x1, y0, y1 = self._bar
         bar = frame[y0:y1, x0:x1]
-        bar //= 3
         done = int(round((x1 - x0) * min(1.0, max(0.0, t / self.duration_s))))
         bar[:, :done] = (230, 230, 235)
+        bar[:, done:] = (72, 74, 82)  # opaque: visible on the dark background of the fast look
         if self.fall_time_s is not None:
             fx = x0 + int(round((x1 - x0) * min(1.0, self.fall_time_s / self.duration_s)))
             w = max(2, int(round(3 * self.scale)))
