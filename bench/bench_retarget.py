@@ -27,7 +27,7 @@ from choreo.paths import shared_dir
 from choreo.retarget import Retargeter, limb_errors
 from choreo.robot import load_robot
 
-LIMBS = ("head", "upper_arm", "forearm", "thigh", "shin", "foot")
+LIMBS = ("head", "upper_arm", "forearm", "thigh", "shin", "foot", "sole")
 
 
 def sequences(root: Path) -> list[Path]:

@@ -47,7 +47,7 @@ def clip(nao, shared) -> TrainingDance:
 
 def _tiny_config(**kw) -> TrainConfig:
     base = dict(seed=3, pretrain_epochs=30, epochs=3, windows_per_epoch=6, window_s=2.0, ramp_s=0.5,
-                d_steps=2, d_batch=8, buffer_size=64, threads=1, channels=16, d_hidden=16)
+                d_steps=6, d_batch=8, buffer_size=64, threads=1, channels=16, d_hidden=16)
     base.update(kw)
     return TrainConfig(**base)
 

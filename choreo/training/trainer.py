@@ -61,8 +61,8 @@ class TrainConfig:
     gate_momentum: float = 0.5
     gate_lr_after_stable: float = 0.3
     pose_stability_weight: float = 0.0
-    base_fractions: tuple[float, ...] = (0.5, 0.25)
-    base_margin: float = 0.15  # the base must stand with this share of the human leg motion on top
+    base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
+    base_margin: float = 0.0  # the base must stand with this share of the human leg motion on top
     d_lr: float = 2e-3
     window_s: float = 4.0
     ramp_s: float = 1.0
@@ -252,8 +252,8 @@ class Trainer:
         ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
         every training dance with its legs at that pose plus ``base_margin`` of the human leg
         motion (the rest of the body dancing p^H); 0 (the stand pose) if none does. A base nearer
-        the human posture lowers the MSE floor; the margin leaves the gate room to open (a base
-        that stands only with the legs frozen kept NAO's completion near 30 % for 230 epochs).
+        the human posture lowers the MSE floor; a margin leaves the gate room to open (the shipped
+        NAO model used 0.15 with fractions (0.5, 0.25); docs/training.md, *Base pose*).
         """
         median = np.median(np.concatenate([d.angles for d in self.dances], axis=0), axis=0)
         names = self.robot.joint_names
