@@ -102,7 +102,7 @@ def _shadow_light(spec: mujoco.MjSpec, height_m: float) -> None:
 
 def _grid_floor(spec: mujoco.MjSpec, floor: mujoco.MjsGeom, cell: float, half: float, segments: int,
                 surface: bool = True) -> None:
-    """A finite floor (``2 half`` m square) with grid lines every ``cell`` m, as two meshes.
+    """A finite floor (``2 half`` m square): grid lines every ``cell`` m as one mesh, the surface as another.
 
     Mesa's software renderer pays mostly per draw call and per covered pixel: one mesh holding
     every grid line costs about a millisecond, while one box per line or a texture would cost

@@ -303,7 +303,7 @@ class _FrameMaker:
         self.overlay = Overlay(self.width, self.height, plan.duration_s, robot.config.display_name or robot.name,
                                " | ".join(p for p in (song, mode) if p), beat_times=plan.beat_times,
                                fall_time_s=plan.fall_time_s, fall_reason=plan.fall_reason)
-        # fast renders are cheap next to encoding: on 2 cores one rasterizer thread is 7-15 % faster
+        # fast renders are cheap next to encoding: on 2 cores one rasterizer thread is 7-9 % faster
         # end to end; high renders are the bottleneck and take every core (docs/performance.md)
         gl.set_rasterizer_threads(gl.rasterizer_threads(look.core_share))
         self.renderer = gl.OffscreenRenderer(self.model, self.view_width, self.height)
