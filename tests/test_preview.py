@@ -376,3 +376,20 @@ def test_rasterizer_threads_leave_a_users_setting_alone(monkeypatch):
     monkeypatch.setattr(gl, "_USER_LP_THREADS", True)
     gl.set_rasterizer_threads(1)
     assert gl.os.environ["LP_NUM_THREADS"] == "3"
+
+
+@pytest.mark.parametrize("look", ["fast", "high"])  # high is multisampled: BGR reads resolve it first
+def test_bgr_frames_are_the_rgb_frames_with_channels_swapped(nao, look):
+    from choreo.preview import render as preview_render
+
+    dance = _dance(nao, 1.0, moves=True)
+    options = PreviewOptions(width=160, height=96, fps=FPS, quality=look, kinematic=True)
+    plan = preview_render._plan(nao, dance, np.array([0.5]), options, video=False)
+    frames = {}
+    for channels in ("rgb", "bgr"):
+        with preview_render._FrameMaker(nao, plan, options, channels=channels) as maker:
+            frames[channels] = maker.frame(0)
+    rgb, bgr = frames["rgb"], frames["bgr"]
+    assert rgb.std() > 5  # a picture, not a blank frame
+    assert not np.array_equal(rgb, bgr)  # the channels really are in another order
+    np.testing.assert_array_equal(rgb, bgr[..., ::-1])

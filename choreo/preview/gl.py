@@ -144,11 +144,13 @@ def activate(backend: str) -> None:
 
 
 class OffscreenRenderer:
-    """Renders ``model``'s scene off-screen into ``width`` x ``height`` RGB buffers.
+    """Renders ``model``'s scene off-screen into ``width`` x ``height`` RGB (or BGR) buffers.
 
     A thin layer over MuJoCo's documented rendering calls (``mjv_updateScene``, ``mjr_render``,
     ``mjr_readPixels``) that, unlike :class:`mujoco.Renderer`, leaves the rows in OpenGL's
     bottom-up order: flipping costs two full-frame copies, while ffmpeg's ``vflip`` is free.
+    ``channels="bgr"`` reads the pixels blue first, straight from the framebuffer with
+    ``glReadPixels``: as fast as RGB, and ffmpeg converts BGR to yuv420p on its fast unscaled path.
     Close it (or use it as a context manager) when done.
     """
 
@@ -178,17 +180,41 @@ class OffscreenRenderer:
         self.option = mujoco.MjvOption()
         self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
 
-    def render(self, data: mujoco.MjData, camera: mujoco.MjvCamera, out: np.ndarray) -> np.ndarray:
-        """Draw ``data`` seen by ``camera`` into ``out`` (height, width, 3) uint8, bottom row first."""
+    def render(self, data: mujoco.MjData, camera: mujoco.MjvCamera, out: np.ndarray,
+               channels: str = "rgb") -> np.ndarray:
+        """Draw ``data`` seen by ``camera`` into ``out`` (height, width, 3) uint8, bottom row first,
+        with the colour channels in ``channels`` order ("rgb" or "bgr")."""
         if self._context is None:
             raise RenderError("the renderer is closed")
         if out.shape != (self.height, self.width, 3) or out.dtype != np.uint8 or not out.flags.c_contiguous:
             raise RenderError(f"render buffer must be C-contiguous ({self.height}, {self.width}, 3) uint8")
+        if channels not in ("rgb", "bgr"):
+            raise RenderError(f"unknown channel order {channels!r}; use 'rgb' or 'bgr'")
         self._gl.make_current()
         mujoco.mjv_updateScene(self.model, data, self.option, None, camera, mujoco.mjtCatBit.mjCAT_ALL, self.scene)
         mujoco.mjr_render(self._rect, self.scene, self._context)
-        mujoco.mjr_readPixels(out, None, self._rect, self._context)
+        if channels == "rgb":
+            mujoco.mjr_readPixels(out, None, self._rect, self._context)
+        else:
+            self._read_bgr(out)
         return out
+
+    def _read_bgr(self, out: np.ndarray) -> None:
+        """``mjr_readPixels`` with GL_BGR: resolve the multisampled buffer if any, read, rebind."""
+        from OpenGL import GL  # imported after the context exists: PyOpenGL's platform is set by then
+
+        ctx = self._context
+        source = ctx.offFBO
+        if ctx.offSamples:
+            GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, ctx.offFBO)
+            GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, ctx.offFBO_r)
+            GL.glBlitFramebuffer(0, 0, self.width, self.height, 0, 0, self.width, self.height,
+                                 GL.GL_COLOR_BUFFER_BIT, GL.GL_NEAREST)
+            source = ctx.offFBO_r
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, source)
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+        GL.glReadPixels(0, 0, self.width, self.height, GL.GL_BGR, GL.GL_UNSIGNED_BYTE, out)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, ctx)
 
     def close(self) -> None:
         if self._context is not None:

@@ -135,7 +135,7 @@ def render_video(robot: Robot, trajectory: Trajectory | None, output: Path, opti
     loop_start = time.perf_counter()
     with _FrameMaker(robot, plan, options) as maker, VideoEncoder(
         output, options.width, options.height, options.fps, n, audio=plan.audio, audio_start_s=plan.audio_start_s,
-        bottom_up=True,
+        bottom_up=True, channels=maker.channels,
     ) as encoder:
         _render_frames(maker, encoder, n, progress)
     finished = time.perf_counter()
@@ -171,7 +171,7 @@ def render_still(robot: Robot, trajectory: Trajectory | None, output: Path, at_s
     backend = gl.select_backend()
     plan = _plan(robot, trajectory, np.array([float(at_s)]), options, video=False)
     loop_start = time.perf_counter()
-    with _FrameMaker(robot, plan, options) as maker:
+    with _FrameMaker(robot, plan, options, channels="rgb") as maker:
         frame = np.flipud(maker.frame(0))
     buffer = io.BytesIO()
     Image.fromarray(frame).save(buffer, format="PNG")
@@ -276,12 +276,15 @@ def _result(robot: Robot, plan: _Plan, options: PreviewOptions, output: Path, ki
 class _FrameMaker:
     """Renders frame ``i`` of a :class:`_Plan`: robot view, optional human panel, overlays.
 
-    Frames come bottom row first (OpenGL's order, see :class:`gl.OffscreenRenderer`); overlays are
-    drawn through a flipped view, and the encoder flips the video back for free.
+    Frames come bottom row first (OpenGL's order, see :class:`gl.OffscreenRenderer`) with the
+    colour channels in ``channels`` order: BGR for video, which ffmpeg converts faster, RGB for
+    stills. Overlays are drawn through a flipped (and, for BGR, channel-reversed) view, and the
+    encoder flips the video back for free.
     """
 
-    def __init__(self, robot: Robot, plan: _Plan, options: PreviewOptions) -> None:
+    def __init__(self, robot: Robot, plan: _Plan, options: PreviewOptions, channels: str = "bgr") -> None:
         self.plan = plan
+        self.channels = channels
         look = quality(options.quality)
         self.width, self.height = options.width, options.height
         self.view_width = self.width - (plan.human.width if plan.human is not None else 0)
@@ -313,18 +316,21 @@ class _FrameMaker:
         return np.zeros((self.height, self.width, 3), dtype=np.uint8)
 
     def frame(self, i: int, out: np.ndarray | None = None) -> np.ndarray:
-        """Frame ``i`` into ``out`` (height, width, 3) uint8 (default: a new buffer), bottom row first."""
+        """Frame ``i`` into ``out`` (height, width, 3) uint8 (default: a new buffer), bottom row first,
+        channels in :attr:`channels` order."""
         out = self.new_buffer() if out is None else out
         self.data.qpos[:] = self.plan.qpos[i]
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
         self.path.apply(self.camera, i)
-        upright = out[::-1]  # the same pixels, top row first
+        upright = out[::-1]  # the same pixels, top row first, in RGB order
+        if self.channels == "bgr":
+            upright = upright[..., ::-1]
         t = float(self.plan.times[i])
         if self.plan.human is None:
-            self.renderer.render(self.data, self.camera, out)
+            self.renderer.render(self.data, self.camera, out, self.channels)
         else:
-            self.renderer.render(self.data, self.camera, self.view_buffer)
+            self.renderer.render(self.data, self.camera, self.view_buffer, self.channels)
             out[:, :self.view_width] = self.view_buffer
             upright[:, self.view_width:] = self.plan.human.render(t)
         self.overlay.draw(upright, t)

@@ -29,6 +29,8 @@ X264_PARAMS = "deblock=0,0"
 CRF = 23
 """x264 constant-rate factor (lower: better and bigger)."""
 AUDIO_BITRATE = "160k"
+PIXEL_FORMATS = {"rgb": "rgb24", "bgr": "bgr24"}
+"""ffmpeg's raw input format for each channel order."""
 
 
 def ffmpeg_exe() -> str:
@@ -55,13 +57,19 @@ class VideoEncoder:
 
     ``audio_start_s`` is the song time of the first frame. The audio track is cut (or padded with
     silence) to the video's length ``frames / fps``. ``bottom_up``: frames come bottom row first (as
-    OpenGL reads them); ffmpeg flips them. Use as a context manager; :meth:`write` each frame.
+    OpenGL reads them); ffmpeg flips them. ``channels``: "rgb", or "bgr" (blue first), which ffmpeg
+    converts to yuv420p about 1 ms a 1280x720 frame faster. Use as a context manager; :meth:`write`
+    each frame.
     """
 
     def __init__(self, path: Path, width: int, height: int, fps: float, frames: int,
-                 audio: Path | None = None, audio_start_s: float = 0.0, bottom_up: bool = False) -> None:
+                 audio: Path | None = None, audio_start_s: float = 0.0, bottom_up: bool = False,
+                 channels: str = "rgb") -> None:
         if width % 2 or height % 2:
             raise RenderError(f"H.264 needs an even frame size, got {width}x{height}")
+        if channels not in PIXEL_FORMATS:
+            raise RenderError(f"unknown channel order {channels!r}; use 'rgb' or 'bgr'")
+        self.pixel_format = PIXEL_FORMATS[channels]
         self.path = Path(path)
         self.width, self.height, self.fps, self.frames = int(width), int(height), float(fps), int(frames)
         self.audio = Path(audio) if audio is not None else None
@@ -75,7 +83,7 @@ class VideoEncoder:
     def command(self, out: Path) -> list[str]:
         duration = f"{self.frames / self.fps:.6f}"
         cmd = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y",
-               "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{self.width}x{self.height}",
+               "-f", "rawvideo", "-pix_fmt", self.pixel_format, "-s", f"{self.width}x{self.height}",
                "-framerate", f"{self.fps:g}", "-i", "pipe:0"]
         if self.audio is not None:
             if self.audio_start_s > 0:
