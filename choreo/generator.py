@@ -94,6 +94,7 @@ class Generator(nn.Module):
         self.register_buffer("feature_std", torch.from_numpy(np.maximum(std, 1e-6).copy()))
         base = (lower + upper) / 2 if base_pose is None else np.clip(np.asarray(base_pose, np.float32), lower, upper)
         self.register_buffer("base_pose", torch.from_numpy(base.astype(np.float32).copy()))
+        self.register_buffer("support", torch.eye(J))  # (J, J) map of deviations from the base pose
         self.patchify = nn.Conv1d(config.feature_dim, C, config.stride, stride=config.stride)
         self.encoder = nn.Sequential(*[_ResidualBlock(C, config.kernel, d) for d in config.encoder_dilations])
         self.decoder = nn.Sequential(*[_ResidualBlock(C, config.kernel, d) for d in config.decoder_dilations])
@@ -131,7 +132,7 @@ class Generator(nn.Module):
         ``features``; crop inputs at such multiples to reproduce a longer pass exactly.
         """
         pose, gate = self.parts(features)
-        return pose if gate is None else self.compose(pose, gate)
+        return self.compose(pose, gate)
 
     def parts(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The decoder's pose (B, T, J) in the joint limits and amplitude gate (B, T, J) in (0, 1) (or None)."""
@@ -152,15 +153,27 @@ class Generator(nn.Module):
         gate = torch.sigmoid(up(self.gate_head(h))) if self.gate_head is not None else None
         return pose, gate
 
-    def compose(self, pose: torch.Tensor, gate: torch.Tensor) -> torch.Tensor:
-        """``base + gate * (pose - base)``: the gate scales the pose's deviation from the base pose."""
-        return self.base_pose + gate * (pose - self.base_pose)
+    def compose(self, pose: torch.Tensor, gate: torch.Tensor | None) -> torch.Tensor:
+        """``clip(base + S (gate * (pose - base)))``: the gate scales the pose's deviation from the
+        base pose and the support map ``S`` (:meth:`set_support`; identity by default) keeps the
+        part the robot can do on two planted feet; the result is clipped to the joint limits."""
+        deviation = pose - self.base_pose if gate is None else gate * (pose - self.base_pose)
+        out = self.base_pose + deviation @ self.support.T
+        return torch.minimum(torch.maximum(out, self.lower), self.upper)
 
     def set_base_pose(self, base: np.ndarray) -> None:
         """Set the pose (J,) the gate closes onto (clipped to the limits)."""
         with torch.no_grad():
             b = torch.as_tensor(np.asarray(base, np.float32), device=self.base_pose.device)
             self.base_pose.copy_(torch.minimum(torch.maximum(b, self.lower), self.upper))
+
+    def set_support(self, matrix: np.ndarray) -> None:
+        """Set the (J, J) support map (:func:`choreo.support.support_projector` at the base pose)."""
+        m = np.asarray(matrix, np.float32)
+        if m.shape != tuple(self.support.shape):
+            raise ValueError(f"support map must have shape {tuple(self.support.shape)}, got {m.shape}")
+        with torch.no_grad():
+            self.support.copy_(torch.from_numpy(m.copy()))
 
     # --- saving -------------------------------------------------------------------------------
     def spec(self) -> dict[str, Any]:
@@ -172,6 +185,8 @@ class Generator(nn.Module):
         cfg = GeneratorConfig.from_dict(config)
         g = cls(cfg, state["lower"].numpy(), state["upper"].numpy(),
                 base_pose=state["base_pose"].numpy() if "base_pose" in state else None)
+        if "support" not in state:  # saved before the support map existed: the identity
+            state = {**state, "support": g.support.clone()}
         g.load_state_dict(state)
         g.eval()
         return g

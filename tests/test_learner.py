@@ -258,6 +258,29 @@ def test_evaluate_table_ii(trained, nao, clip):
     assert result["per_dance"][0]["name"] == clip.name
 
 
+def test_double_support_map_and_leg_gate_start(nao, clip, tmp_path):
+    """G's legs move through the support map computed at the base pose, and the adversarial phase
+    starts with the leg gate at a share of ``base_margin`` and the body's gate at one of the start values."""
+    from choreo.support import support_projector
+
+    trainer = Trainer(nao, [clip], tmp_path, _tiny_config(pretrain_epochs=2, epochs=1, windows_per_epoch=2,
+                                                          base_fractions=(0.5,), base_margin=0.3))
+    trainer.run()
+    support = trainer.G.support.numpy().astype(np.float64)
+    np.testing.assert_allclose(support, support_projector(nao, trainer.base), atol=1e-5)
+    legs = leg_mask(nao)
+    assert np.trace(support[np.ix_(legs, legs)]) == pytest.approx(3.0, abs=1e-3)  # NAO: 3 of 11 leg directions
+    first = [h for h in trainer.history if h["phase"] == "adversarial"][0]
+    assert min(abs(trainer.leg_gate_start - v) for v in (0.3, 0.225, 0.15, 0.075)) < 1e-9
+    assert first["gate_legs"] == pytest.approx(trainer.leg_gate_start, abs=0.05)
+    assert trainer.body_gate_start in (0.95, 0.85, 0.75)
+    assert first["gate_body"] == pytest.approx(trainer.body_gate_start, abs=0.05)
+    plain = Trainer(nao, [clip], tmp_path / "plain", _tiny_config(pretrain_epochs=1, epochs=0, double_support=False,
+                                                                  base_fractions=(0.5,)))
+    plain.close()
+    np.testing.assert_array_equal(plain.G.support.numpy(), np.eye(nao.dof))
+
+
 # --- resume ---------------------------------------------------------------------------------
 class _Interrupt(Exception):
     pass

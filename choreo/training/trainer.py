@@ -37,6 +37,7 @@ from choreo.errors import CheckpointError, ChoreoError
 from choreo.generator import Generator, GeneratorConfig
 from choreo.robot.model import Robot
 from choreo.simulation import Simulator
+from choreo.support import flatten_feet, leg_mask, support_projector
 from choreo.trajectory import FPS, Trajectory
 from choreo.training import checkpoint as ckpt
 from choreo.training.data import TrainingDance
@@ -44,7 +45,11 @@ from choreo.training.losses import BetaRule, discriminator_loss, similarity_loss
 from choreo.training.replay import ReplayBuffer
 from choreo.training.windows import blend_toward, build_windows, perturb, sample_windows
 
-LEG_CHAINS = ("left_leg", "right_leg")
+
+
+START_BODY_GATES = (0.95, 0.85, 0.75)
+"""Gate values for the joints outside the legs tried when adversarial training starts (0.95: as in
+pre-training)."""
 
 
 @dataclass
@@ -57,12 +62,13 @@ class TrainConfig:
     pretrain_lr: float = 3e-3
     g_lr: float = 2e-4
     gate_weight_lr: float = 2e-3
-    gate_bias_lr: float = 3e-2
+    gate_bias_lr: float = 1.5e-2
     gate_momentum: float = 0.5
     gate_lr_after_stable: float = 0.3
     pose_stability_weight: float = 0.0
     base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
-    base_margin: float = 0.0  # the base must stand with this share of the human leg motion on top
+    base_margin: float = 0.35  # the base must stand with this share of the human leg motion on top
+    double_support: bool = True  # G's leg motion keeps both soles planted, to first order (choreo.support)
     d_lr: float = 2e-3
     window_s: float = 4.0
     ramp_s: float = 1.0
@@ -71,7 +77,7 @@ class TrainConfig:
     hard_fraction: float = 0.35
     buffer_size: int = 768
     human_variant_share: float = 0.0  # share of the variants blended toward p^H (the rest: toward the base)
-    d_steps: int = 8
+    d_steps: int = 12
     d_batch: int = 64
     d_warmup_epochs: int = 10
     grad_clip: float = 1.0
@@ -149,12 +155,6 @@ def configure_torch(threads: int, seed: int) -> None:
 
 def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-
-
-def leg_mask(robot: Robot) -> np.ndarray:
-    """(J,) True for the joints of the robot's leg chains."""
-    legs = {n for c in LEG_CHAINS for n in robot.chains.get(c, ())}
-    return np.array([n in legs for n in robot.joint_names], dtype=bool)
 
 
 def feature_normalisation(dances: list[TrainingDance]) -> tuple[np.ndarray, np.ndarray]:
@@ -238,20 +238,26 @@ class Trainer:
         self._gate_means = (math.nan, math.nan)
         self._sim: Simulator | None = None
         self.base_fraction = 0.0
+        self.leg_gate_start: float | None = None
+        self.body_gate_start: float | None = None
         if state is not None:
             self._restore(state)
         else:
             self.base_fraction, base = self.choose_base_pose()
             self.G.set_base_pose(base)
+            if cfg.double_support:
+                self.G.set_support(support_projector(robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
         self.saved_epochs = self.done_epochs
 
     def choose_base_pose(self) -> tuple[float, np.ndarray]:
-        """The pose G's amplitude gate closes onto: ``stand + s (median human pose - stand)``.
+        """The pose G's amplitude gate closes onto: ``stand + s (median human pose - stand)``, with
+        its soles made coplanar (:func:`choreo.support.flatten_feet`) when ``double_support``.
 
         ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
         every training dance with its legs at that pose plus ``base_margin`` of the human leg
-        motion (the rest of the body dancing p^H); 0 (the stand pose) if none does. A base nearer
+        motion (through the support map, when ``double_support``; the rest of the body dancing
+        p^H); 0 (the stand pose) if none does. A base nearer
         the human posture lowers the MSE floor; a margin leaves the gate room to open (the shipped
         NAO model used 0.15 with fractions (0.5, 0.25); docs/training.md, *Base pose*).
         """
@@ -260,8 +266,13 @@ class Trainer:
         margin = self.config.base_margin
         for s in sorted(self.config.base_fractions, reverse=True):
             base = np.clip(self.stand + s * (median - self.stand), self.robot.lower, self.robot.upper)
-            trajs = [Trajectory.from_fps(names, np.where(self.legs, base + margin * (d.angles - base), d.angles))
-                     for d in self.dances]
+            support = np.eye(self.robot.dof)
+            if self.config.double_support:
+                base = flatten_feet(self.robot, base)
+                support = support_projector(self.robot, base) if margin > 0 else support
+            trajs = [Trajectory.from_fps(names, np.where(
+                self.legs, np.clip(base + margin * (d.angles - base) @ support.T, self.robot.lower, self.robot.upper),
+                d.angles)) for d in self.dances]
             if all(not r.fell for r in self.simulator.play_many(trajs)):
                 return float(s), base
         return 0.0, self.stand.copy()
@@ -320,8 +331,8 @@ class Trainer:
         for f in self.features:
             pose, gate = self.G.parts(f)
             if gate is None:
-                sim_outs.append(pose[0])
-                stab_outs.append(pose[0])
+                sim_outs.append(self.G.compose(pose, None)[0])
+                stab_outs.append(sim_outs[-1])
                 continue
             sim_outs.append(self.G.compose(pose, gate)[0])
             gates.append(gate[0].detach())
@@ -343,13 +354,41 @@ class Trainer:
         self.opt_pre.step()
         self.pretrain_done += 1
         if self.pretrain_done == self.config.pretrain_epochs:
-            self.g_only_state = ckpt.state_to_cpu(self.G.state_dict())
+            self._end_pretraining()
         return EpochRecord("pretrain", self.done_epochs, float(loss.detach()), 0.0).to_dict()
+
+    def _end_pretraining(self) -> None:
+        """Keep G-only, then start the gate where G's own dances stand.
+
+        With ``base_margin`` m > 0 (the share of the projected human leg motion that
+        :meth:`choose_base_pose` saw standing), the gate's biases are set to the first pair (body,
+        legs) of :data:`START_BODY_GATES` x ``(m, 3m/4, m/2, m/4)`` at which MuJoCo keeps the robot
+        standing through every training dance as G now generates it (the last pair if none does):
+        the adversarial phase then starts on the stable side of the fall boundary, its first epoch
+        is stable, and the MSE term opens the gate from there at the slower post-stable rate.
+        """
+        self.g_only_state = ckpt.state_to_cpu(self.G.state_dict())
+        margin = self.config.base_margin
+        if self.G.gate_head is None or not 0.0 < margin < 1.0 or not self.legs.any():
+            return
+        legs = torch.from_numpy(self.legs).to(self.G.gate_head.bias.device)
+        names = self.robot.joint_names
+        for body in START_BODY_GATES:
+            for share in (margin, 0.75 * margin, 0.5 * margin, 0.25 * margin):
+                with torch.no_grad():
+                    self.G.gate_head.bias[~legs] = math.log(body / (1.0 - body))
+                    self.G.gate_head.bias[legs] = math.log(share / (1.0 - share))
+                    dances = [a.cpu().numpy().astype(np.float64) for a in self.generate_all()]
+                results = self.simulator.play_many([Trajectory.from_fps(names, a) for a in dances])
+                if all(not r.fell for r in results):
+                    self.leg_gate_start, self.body_gate_start = share, body
+                    return
+        self.leg_gate_start, self.body_gate_start = share, body
 
     def adversarial_epoch(self) -> dict[str, Any]:
         cfg = self.config
         if self.g_only_state is None:
-            self.g_only_state = ckpt.state_to_cpu(self.G.state_dict())
+            self._end_pretraining()
         self.G.train()
         self.D.train()
         clock = _Clock()
@@ -494,10 +533,14 @@ class Trainer:
             "best_key": None if self.best_key is None else list(self.best_key), "best_epoch": self.best_epoch,
             "elapsed_s": self.elapsed_s, "leg_scale": self.leg_scale,
             "blend_share": self.blend_share, "base_fraction": self.base_fraction,
+            "leg_gate_start": self.leg_gate_start, "body_gate_start": self.body_gate_start,
         }
 
     def _restore(self, s: dict[str, Any]) -> None:
-        self.G.load_state_dict(s["generator"])
+        generator = s["generator"]
+        if "support" not in generator:  # a training begun before the support map: the identity
+            generator = {**generator, "support": torch.eye(self.robot.dof)}
+        self.G.load_state_dict(generator)
         self.D.load_state_dict(s["discriminator"])
         self.opt_pre.load_state_dict(s["opt_pre"])
         self.opt_g.load_state_dict(s["opt_g"])
@@ -518,6 +561,8 @@ class Trainer:
         self.leg_scale = float(s["leg_scale"])
         self.blend_share = float(s["blend_share"])
         self.base_fraction = float(s["base_fraction"])
+        self.leg_gate_start = s.get("leg_gate_start")
+        self.body_gate_start = s.get("body_gate_start")
 
     def save(self) -> None:
         """Write ``train_state.pt``, ``model.pt``, the metrics log and the plot (each atomically)."""
@@ -542,6 +587,7 @@ class Trainer:
             "stable_epochs": self.stable_epochs,
             "g_only_mse": pre[-1]["mse"] if pre else None,
             "dancehat_epoch": self.best_epoch, "base_fraction": self.base_fraction,
+            "leg_gate_start": self.leg_gate_start, "body_gate_start": self.body_gate_start,
             "dancehat_mse": best["mse"] if best else None,
             "dancehat_completion_ratio": best["completion_ratio"] if best else None,
             "dancehat_stable": bool(best["stable"]) if best else False,

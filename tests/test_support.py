@@ -1,0 +1,103 @@
+"""Double support (choreo.support): the projected leg motion keeps the feet planted and the robot up."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from choreo.generator import Generator, GeneratorConfig
+from choreo.robot import load_robot
+from choreo.simulation import Simulator
+from choreo.support import _FootFrames, _rotation_log, flatten_feet, leg_mask, support_projector
+from choreo.trajectory import Trajectory
+
+
+@pytest.fixture(scope="module", params=["nao", "op2"])
+def robot(request):
+    return load_robot(request.param)
+
+
+def _foot_change(robot, pose: np.ndarray, other: np.ndarray) -> float:
+    """Largest change of the right foot's pose in the left foot's frame (m and rad) and of the
+    CoM's horizontal place between two poses."""
+    frames = _FootFrames(robot)
+    p0, r0, c0 = (x.copy() for x in frames.measure(pose))
+    p1, r1, c1 = frames.measure(other)
+    return float(max(np.abs(p1 - p0).max(), np.abs(_rotation_log(r0.T @ r1)).max(), np.abs(c1[:2] - c0[:2]).max()))
+
+
+def test_projector_is_a_projector_on_the_legs_only(robot):
+    projector = support_projector(robot, robot.stand_pose)
+    legs = leg_mask(robot)
+    np.testing.assert_allclose(projector @ projector, projector, atol=1e-9)
+    np.testing.assert_array_equal(projector[np.ix_(~legs, ~legs)], np.eye(int((~legs).sum())))
+    assert not projector[np.ix_(legs, ~legs)].any() and not projector[np.ix_(~legs, legs)].any()
+    rank = round(float(np.trace(projector[np.ix_(legs, legs)])))
+    assert 1 <= rank <= legs.sum() - 8 + 1  # 8 constraints on the legs (a coupled hip may add one)
+
+
+def test_projected_deviations_keep_the_feet_and_the_com_to_first_order(robot):
+    base = robot.stand_pose
+    projector = support_projector(robot, base)
+    legs = leg_mask(robot)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        deviation = np.where(legs, rng.normal(0.0, 2e-3, robot.dof), 0.0)
+        raw = _foot_change(robot, base, base + deviation)
+        kept = _foot_change(robot, base, base + projector @ deviation)
+        assert raw > 1e-4
+        assert kept < 0.02 * raw  # only the second-order rest remains
+
+
+def test_flatten_feet_puts_both_soles_in_one_plane(robot):
+    pose = robot.stand_pose.copy()
+    legs = np.flatnonzero(leg_mask(robot))
+    pose[legs[-1]] += 0.1  # the last right-leg joint (an ankle): the right sole tilts
+    flat = flatten_feet(robot, pose)
+    position, rotation, _ = _FootFrames(robot).measure(flat)
+    log = _rotation_log(rotation)
+    assert abs(position[2]) < 1e-5 and abs(log[0]) < 1e-5 and abs(log[1]) < 1e-5
+    outside = np.setdiff1d(np.arange(robot.dof), legs)
+    np.testing.assert_array_equal(flat[outside], pose[outside])
+    assert np.all(flat >= robot.lower) and np.all(flat <= robot.upper)
+
+
+def test_a_leg_motion_that_topples_the_robot_stands_once_projected(robot):
+    """Every leg joint swinging 0.2 rad at 1 Hz: MuJoCo topples the robot; projected, it stands and
+    the legs still move."""
+    base = robot.stand_pose
+    projector = support_projector(robot, base)
+    legs = leg_mask(robot)
+    t = np.arange(401)[:, None] / 100.0
+    phase = np.random.default_rng(0).uniform(0.0, 2 * np.pi, robot.dof)
+    deviation = np.where(legs, 0.2 * np.sin(2 * np.pi * t + phase) * np.minimum(t, 1.0), 0.0)
+    raw = np.clip(base + deviation, robot.lower, robot.upper)
+    kept = np.clip(base + deviation @ projector.T, robot.lower, robot.upper)
+    with Simulator(robot, nthread=1) as sim:
+        raw_result, kept_result = sim.play_many([Trajectory.from_fps(robot.joint_names, raw),
+                                                 Trajectory.from_fps(robot.joint_names, kept)])
+    assert raw_result.fell
+    assert not kept_result.fell
+    assert np.std(kept[:, legs] - base[legs]) > 0.03
+
+
+def test_generator_output_stays_in_the_support_subspace(robot):
+    legs = leg_mask(robot)
+    base = robot.stand_pose
+    g = Generator(GeneratorConfig(joints=robot.dof, channels=16), robot.lower, robot.upper, base_pose=base)
+    with torch.no_grad():
+        g.head.weight.mul_(3.0)  # larger deviations than at initialisation
+    projector = support_projector(robot, g.base_pose.numpy().astype(np.float64))
+    g.set_support(projector)
+    features = torch.randn(1, 400, 18)
+    with torch.no_grad():
+        out = g(features)[0].numpy().astype(np.float64)
+    deviation = out - g.base_pose.numpy()
+    inside = np.all((out > robot.lower + 1e-4) & (out < robot.upper - 1e-4), axis=1)  # frames not clipped
+    assert inside.mean() > 0.5
+    np.testing.assert_allclose((deviation @ projector.T)[inside], deviation[inside], atol=1e-4)
+    assert np.std(deviation[:, legs]) > 1e-3  # the legs still move
+    state = {k: v for k, v in g.state_dict().items() if k != "support"}  # a checkpoint from before the map
+    old = Generator.from_state(g.spec()["config"], state)
+    np.testing.assert_array_equal(old.support.numpy(), np.eye(robot.dof))
