@@ -45,8 +45,6 @@ from choreo.training.losses import BetaRule, discriminator_loss, similarity_loss
 from choreo.training.replay import ReplayBuffer
 from choreo.training.windows import blend_toward, build_windows, perturb, sample_windows
 
-
-
 START_BODY_GATES = (0.95, 0.85, 0.75)
 """Gate values for the joints outside the legs tried when adversarial training starts (0.95: as in
 pre-training)."""
@@ -257,9 +255,8 @@ class Trainer:
         ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
         every training dance with its legs at that pose plus ``base_margin`` of the human leg
         motion (through the support map, when ``double_support``; the rest of the body dancing
-        p^H); 0 (the stand pose) if none does. A base nearer
-        the human posture lowers the MSE floor; a margin leaves the gate room to open (the shipped
-        NAO model used 0.15 with fractions (0.5, 0.25); docs/training.md, *Base pose*).
+        p^H); 0 (the stand pose) if none does. A base nearer the human posture lowers the MSE
+        floor; a margin leaves the gate room to open (docs/training.md, *The training loop*).
         """
         median = np.median(np.concatenate([d.angles for d in self.dances], axis=0), axis=0)
         names = self.robot.joint_names
