@@ -176,6 +176,11 @@ class Generator(nn.Module):
             self.support.copy_(torch.from_numpy(m.copy()))
 
     # --- saving -------------------------------------------------------------------------------
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        if prefix + "support" not in state_dict:  # saved before the support map existed: the identity
+            state_dict[prefix + "support"] = torch.eye(self.joints, dtype=self.support.dtype, device=self.support.device)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def spec(self) -> dict[str, Any]:
         """What is needed to rebuild this network (with :meth:`state_dict`)."""
         return {"config": self.config.to_dict()}
@@ -185,8 +190,6 @@ class Generator(nn.Module):
         cfg = GeneratorConfig.from_dict(config)
         g = cls(cfg, state["lower"].numpy(), state["upper"].numpy(),
                 base_pose=state["base_pose"].numpy() if "base_pose" in state else None)
-        if "support" not in state:  # saved before the support map existed: the identity
-            state = {**state, "support": g.support.clone()}
         g.load_state_dict(state)
         g.eval()
         return g

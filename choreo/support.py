@@ -16,7 +16,7 @@ or the CoM sideways:
 
 Angles are the robot's J independent joints (``robot.joint_names`` order), rad; coupled joints
 follow their source. Forward kinematics is MuJoCo's (``mj_kinematics``, ``mj_comPos``) with the
-root fixed, and Jacobians are central finite differences. The arms' effect on the CoM is left
+root fixed, rotation errors Pinocchio's ``log3``, and Jacobians are central finite differences. The arms' effect on the CoM is left
 out on purpose: compensating it with the legs made the projected dances fall far more often
 (docs/training.md, *Double support*).
 """
@@ -63,14 +63,6 @@ class _FootFrames:
         return r_left.T @ (p_right - p_left), r_left.T @ r_right, r_left.T @ com
 
 
-def _rotation_log(r: np.ndarray) -> np.ndarray:
-    """Axis * angle (3,) of a rotation matrix (3, 3)."""
-    cos = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
-    angle = float(np.arccos(cos))
-    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    return axis * (0.5 if angle < 1e-6 else angle / (2.0 * np.sin(angle)))
-
-
 def leg_mask(robot: Robot) -> np.ndarray:
     """(J,) True for the joints of the robot's leg chains (:data:`LEG_CHAINS`)."""
     legs = {n for c in LEG_CHAINS for n in robot.chains.get(c, ())}
@@ -91,6 +83,8 @@ def _jacobian(residual, pose: np.ndarray, joints: np.ndarray) -> np.ndarray:
 def flatten_feet(robot: Robot, pose: np.ndarray, iterations: int = 20) -> np.ndarray:
     """``pose`` (J,) with its leg joints moved (least change, Gauss-Newton) so that the right sole
     lies in the left sole's plane: zero relative height, roll and pitch. Stays inside the limits."""
+    import pinocchio as pin  # imported where used, as elsewhere in choreo (start-up time)
+
     frames = _FootFrames(robot)
     legs = np.flatnonzero(leg_mask(robot))
     pose = np.clip(np.asarray(pose, dtype=np.float64).copy(), robot.lower, robot.upper)
@@ -99,7 +93,7 @@ def flatten_feet(robot: Robot, pose: np.ndarray, iterations: int = 20) -> np.nda
 
     def residual(a: np.ndarray) -> np.ndarray:
         position, rotation, _ = frames.measure(a)
-        log = _rotation_log(rotation)
+        log = pin.log3(rotation)
         return np.array([position[2], log[0], log[1]])
 
     for _ in range(iterations):
@@ -117,18 +111,19 @@ def support_projector(robot: Robot, pose: np.ndarray) -> np.ndarray:
 
     Rows and columns outside the legs are the identity; the map is a projector (``P @ P == P``).
     """
+    import pinocchio as pin
+
     frames = _FootFrames(robot)
     legs = np.flatnonzero(leg_mask(robot))
     pose = np.asarray(pose, dtype=np.float64)
     projector = np.eye(robot.dof)
     if legs.size == 0:
         return projector
-    position0, rotation0, com0 = frames.measure(pose)
-    position0, rotation0, com0 = position0.copy(), rotation0.copy(), com0.copy()
+    position0, rotation0, com0 = frames.measure(pose)  # new arrays, not views into MjData
 
     def residual(a: np.ndarray) -> np.ndarray:
         position, rotation, com = frames.measure(a)
-        return np.concatenate([position - position0, _rotation_log(rotation0.T @ rotation), com[:2] - com0[:2]])
+        return np.concatenate([position - position0, pin.log3(rotation0.T @ rotation), com[:2] - com0[:2]])
 
     jacobian = _jacobian(residual, pose, legs)
     null = np.eye(legs.size) - np.linalg.pinv(jacobian, rcond=1e-6) @ jacobian

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 import torch
 
 from choreo.generator import Generator, GeneratorConfig
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
-from choreo.support import _FootFrames, _rotation_log, flatten_feet, leg_mask, support_projector
+from choreo.support import _FootFrames, flatten_feet, leg_mask, support_projector
 from choreo.trajectory import Trajectory
 
 
@@ -22,9 +23,9 @@ def _foot_change(robot, pose: np.ndarray, other: np.ndarray) -> float:
     """Largest change of the right foot's pose in the left foot's frame (m and rad) and of the
     CoM's horizontal place between two poses."""
     frames = _FootFrames(robot)
-    p0, r0, c0 = (x.copy() for x in frames.measure(pose))
+    p0, r0, c0 = frames.measure(pose)
     p1, r1, c1 = frames.measure(other)
-    return float(max(np.abs(p1 - p0).max(), np.abs(_rotation_log(r0.T @ r1)).max(), np.abs(c1[:2] - c0[:2]).max()))
+    return float(max(np.abs(p1 - p0).max(), np.abs(pin.log3(r0.T @ r1)).max(), np.abs(c1[:2] - c0[:2]).max()))
 
 
 def test_projector_is_a_projector_on_the_legs_only(robot):
@@ -56,7 +57,7 @@ def test_flatten_feet_puts_both_soles_in_one_plane(robot):
     pose[legs[-1]] += 0.1  # the last right-leg joint (an ankle): the right sole tilts
     flat = flatten_feet(robot, pose)
     position, rotation, _ = _FootFrames(robot).measure(flat)
-    log = _rotation_log(rotation)
+    log = pin.log3(rotation)
     assert abs(position[2]) < 1e-5 and abs(log[0]) < 1e-5 and abs(log[1]) < 1e-5
     outside = np.setdiff1d(np.arange(robot.dof), legs)
     np.testing.assert_array_equal(flat[outside], pose[outside])

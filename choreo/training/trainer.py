@@ -21,6 +21,7 @@ The G state of the stable epoch with the lowest MSE is kept as the "dancehat" mo
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 import os
 import time
@@ -370,16 +371,14 @@ class Trainer:
             return
         legs = torch.from_numpy(self.legs).to(self.G.gate_head.bias.device)
         names = self.robot.joint_names
-        for body in START_BODY_GATES:
-            for share in (margin, 0.75 * margin, 0.5 * margin, 0.25 * margin):
-                with torch.no_grad():
-                    self.G.gate_head.bias[~legs] = math.log(body / (1.0 - body))
-                    self.G.gate_head.bias[legs] = math.log(share / (1.0 - share))
-                    dances = [a.cpu().numpy().astype(np.float64) for a in self.generate_all()]
-                results = self.simulator.play_many([Trajectory.from_fps(names, a) for a in dances])
-                if all(not r.fell for r in results):
-                    self.leg_gate_start, self.body_gate_start = share, body
-                    return
+        shares = (margin, 0.75 * margin, 0.5 * margin, 0.25 * margin)
+        for body, share in itertools.product(START_BODY_GATES, shares):
+            with torch.no_grad():
+                self.G.gate_head.bias[~legs] = math.log(body / (1.0 - body))
+                self.G.gate_head.bias[legs] = math.log(share / (1.0 - share))
+                dances = [a.cpu().numpy().astype(np.float64) for a in self.generate_all()]
+            if all(not r.fell for r in self.simulator.play_many([Trajectory.from_fps(names, a) for a in dances])):
+                break
         self.leg_gate_start, self.body_gate_start = share, body
 
     def adversarial_epoch(self) -> dict[str, Any]:
@@ -534,10 +533,7 @@ class Trainer:
         }
 
     def _restore(self, s: dict[str, Any]) -> None:
-        generator = s["generator"]
-        if "support" not in generator:  # a training begun before the support map: the identity
-            generator = {**generator, "support": torch.eye(self.robot.dof)}
-        self.G.load_state_dict(generator)
+        self.G.load_state_dict(s["generator"])
         self.D.load_state_dict(s["discriminator"])
         self.opt_pre.load_state_dict(s["opt_pre"])
         self.opt_g.load_state_dict(s["opt_g"])
