@@ -393,3 +393,35 @@ def test_bgr_frames_are_the_rgb_frames_with_channels_swapped(nao, look):
     assert rgb.std() > 5  # a picture, not a blank frame
     assert not np.array_equal(rgb, bgr)  # the channels really are in another order
     np.testing.assert_array_equal(rgb, bgr[..., ::-1])
+
+
+def test_top_down_reads_are_the_bottom_up_frames_flipped(nao, monkeypatch):
+    from choreo.preview import render as preview_render
+
+    dance = _dance(nao, 1.0, moves=True)
+    options = PreviewOptions(width=160, height=96, fps=FPS, kinematic=True)
+    plan = preview_render._plan(nao, dance, np.array([0.5]), options, video=False)
+    frames = {}
+    for invert in (True, False):
+        monkeypatch.setattr(gl, "PACK_INVERT", invert)
+        with preview_render._FrameMaker(nao, plan, options) as maker:
+            frames[invert] = (maker.top_down, maker.frame(0))
+    assert frames[False][0] is False
+    if not frames[True][0]:
+        pytest.skip("this GL has no GL_MESA_pack_invert")
+    top_down, bottom_up = frames[True][1], frames[False][1]
+    assert top_down.std() > 5 and not np.array_equal(top_down, bottom_up)
+    np.testing.assert_array_equal(top_down, bottom_up[::-1])
+
+
+@pytest.mark.parametrize("invert", [True, False])
+def test_video_frames_are_upright_either_way(work, nao, monkeypatch, invert):
+    """The first video frame matches the still at 0 s (which is checked upright above), not its mirror."""
+    monkeypatch.setattr(gl, "PACK_INVERT", invert)
+    dance = Trajectory.load(work / "wave.npz")
+    video, still = work / f"upright_{invert}.mp4", work / f"upright_{invert}.png"
+    render_video(nao, dance, video, _options(kinematic=True, camera="front"), force=True)
+    render_still(nao, dance, still, at_s=0.0, options=_options(kinematic=True, camera="front"), force=True)
+    first = _frames(video)[0].astype(np.int16)
+    image = np.asarray(Image.open(still).convert("RGB")).astype(np.int16)
+    assert np.abs(first - image).mean() < 0.25 * np.abs(first - image[::-1]).mean()

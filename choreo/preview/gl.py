@@ -27,6 +27,9 @@ import numpy as np
 from choreo.errors import RenderError
 
 BACKENDS = ("egl", "osmesa")
+PACK_INVERT = True
+"""Read rows top row first where the GL offers ``GL_MESA_pack_invert`` (False: always bottom-up)."""
+GL_PACK_INVERT_MESA = 0x8758  # the pixel-store parameter of GL_MESA_pack_invert
 """Headless backends tried in this order."""
 
 SYSTEM_PACKAGES = {
@@ -147,8 +150,9 @@ class OffscreenRenderer:
     """Renders ``model``'s scene off-screen into ``width`` x ``height`` RGB (or BGR) buffers.
 
     A thin layer over MuJoCo's documented rendering calls (``mjv_updateScene``, ``mjr_render``,
-    ``mjr_readPixels``) that, unlike :class:`mujoco.Renderer`, leaves the rows in OpenGL's
-    bottom-up order: flipping costs two full-frame copies, while ffmpeg's ``vflip`` is free.
+    ``mjr_readPixels``). Where the GL has Mesa's ``GL_MESA_pack_invert`` (Mesa's software
+    renderers do) the rows are read top row first at no cost (:attr:`top_down`); elsewhere they
+    stay in OpenGL's bottom-up order, which ffmpeg's ``vflip`` undoes more cheaply than a copy.
     ``channels="bgr"`` reads the pixels blue first, straight from the framebuffer with
     ``glReadPixels``: as fast as RGB, and ffmpeg converts BGR to yuv420p on its fast unscaled path.
     Close it (or use it as a context manager) when done.
@@ -176,14 +180,17 @@ class OffscreenRenderer:
         if self._context.currentBuffer != mujoco.mjtFramebuffer.mjFB_OFFSCREEN:
             self.close()
             raise RenderError(_failure(self.backend, "no off-screen framebuffer"))
+        self.top_down = PACK_INVERT and _has_extension("GL_MESA_pack_invert")
+        """True: :meth:`render` gives the top row first; False: the bottom row first."""
         self.scene = mujoco.MjvScene(model, maxgeom=max_geom)
         self.option = mujoco.MjvOption()
         self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
 
     def render(self, data: mujoco.MjData, camera: mujoco.MjvCamera, out: np.ndarray,
                channels: str = "rgb") -> np.ndarray:
-        """Draw ``data`` seen by ``camera`` into ``out`` (height, width, 3) uint8, bottom row first,
-        with the colour channels in ``channels`` order ("rgb" or "bgr")."""
+        """Draw ``data`` seen by ``camera`` into ``out`` (height, width, 3) uint8, top row first if
+        :attr:`top_down` (else bottom row first), with the colour channels in ``channels`` order
+        ("rgb" or "bgr")."""
         if self._context is None:
             raise RenderError("the renderer is closed")
         if out.shape != (self.height, self.width, 3) or out.dtype != np.uint8 or not out.flags.c_contiguous:
@@ -193,6 +200,10 @@ class OffscreenRenderer:
         self._gl.make_current()
         mujoco.mjv_updateScene(self.model, data, self.option, None, camera, mujoco.mjtCatBit.mjCAT_ALL, self.scene)
         mujoco.mjr_render(self._rect, self.scene, self._context)
+        if self.top_down:
+            from OpenGL import GL
+
+            GL.glPixelStorei(GL_PACK_INVERT_MESA, GL.GL_TRUE)  # set each time: MuJoCo may reset the pack state
         if channels == "rgb":
             mujoco.mjr_readPixels(out, None, self._rect, self._context)
         else:
@@ -231,6 +242,17 @@ class OffscreenRenderer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _has_extension(name: str) -> bool:
+    """Whether the current GL context lists the extension ``name``."""
+    from OpenGL import GL
+
+    try:
+        count = int(GL.glGetIntegerv(GL.GL_NUM_EXTENSIONS))
+        return any(GL.glGetStringi(GL.GL_EXTENSIONS, i).decode() == name for i in range(count))
+    except Exception:  # a GL without glGetStringi (before 3.0): the one-string list
+        return name in (GL.glGetString(GL.GL_EXTENSIONS) or b"").decode().split()
 
 
 def system_packages() -> list[str]:

@@ -135,7 +135,7 @@ def render_video(robot: Robot, trajectory: Trajectory | None, output: Path, opti
     loop_start = time.perf_counter()
     with _FrameMaker(robot, plan, options) as maker, VideoEncoder(
         output, options.width, options.height, options.fps, n, audio=plan.audio, audio_start_s=plan.audio_start_s,
-        bottom_up=True, channels=maker.channels,
+        bottom_up=not maker.top_down, channels=maker.channels,
     ) as encoder:
         _render_frames(maker, encoder, n, progress)
     finished = time.perf_counter()
@@ -172,7 +172,7 @@ def render_still(robot: Robot, trajectory: Trajectory | None, output: Path, at_s
     plan = _plan(robot, trajectory, np.array([float(at_s)]), options, video=False)
     loop_start = time.perf_counter()
     with _FrameMaker(robot, plan, options, channels="rgb") as maker:
-        frame = np.flipud(maker.frame(0))
+        frame = maker.frame(0) if maker.top_down else np.flipud(maker.frame(0))
     buffer = io.BytesIO()
     Image.fromarray(frame).save(buffer, format="PNG")
     write_bytes_atomic(output, buffer.getvalue())
@@ -276,10 +276,11 @@ def _result(robot: Robot, plan: _Plan, options: PreviewOptions, output: Path, ki
 class _FrameMaker:
     """Renders frame ``i`` of a :class:`_Plan`: robot view, optional human panel, overlays.
 
-    Frames come bottom row first (OpenGL's order, see :class:`gl.OffscreenRenderer`) with the
-    colour channels in ``channels`` order: BGR for video, which ffmpeg converts faster, RGB for
-    stills. Overlays are drawn through a flipped (and, for BGR, channel-reversed) view, and the
-    encoder flips the video back for free.
+    Frames come top row first where the renderer can read them so (:attr:`top_down`), else
+    bottom row first (OpenGL's order, see :class:`gl.OffscreenRenderer`), with the colour
+    channels in ``channels`` order: BGR for video, which ffmpeg converts faster, RGB for stills.
+    Overlays are drawn through an upright (and, for BGR, channel-reversed) view; the encoder
+    flips bottom-up video.
     """
 
     def __init__(self, robot: Robot, plan: _Plan, options: PreviewOptions, channels: str = "bgr") -> None:
@@ -310,20 +311,21 @@ class _FrameMaker:
         # end to end; high renders are the bottleneck and take every core (docs/performance.md)
         gl.set_rasterizer_threads(gl.rasterizer_threads(look.core_share))
         self.renderer = gl.OffscreenRenderer(self.model, self.view_width, self.height)
+        self.top_down = self.renderer.top_down
         apply_flags(self.renderer.scene, look)
 
     def new_buffer(self) -> np.ndarray:
         return np.zeros((self.height, self.width, 3), dtype=np.uint8)
 
     def frame(self, i: int, out: np.ndarray | None = None) -> np.ndarray:
-        """Frame ``i`` into ``out`` (height, width, 3) uint8 (default: a new buffer), bottom row first,
-        channels in :attr:`channels` order."""
+        """Frame ``i`` into ``out`` (height, width, 3) uint8 (default: a new buffer), top row first
+        if :attr:`top_down` (else bottom row first), channels in :attr:`channels` order."""
         out = self.new_buffer() if out is None else out
         self.data.qpos[:] = self.plan.qpos[i]
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
         self.path.apply(self.camera, i)
-        upright = out[::-1]  # the same pixels, top row first, in RGB order
+        upright = out if self.top_down else out[::-1]  # the same pixels, top row first, in RGB order
         if self.channels == "bgr":
             upright = upright[..., ::-1]
         t = float(self.plan.times[i])
