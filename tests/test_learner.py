@@ -281,6 +281,50 @@ def test_double_support_map_and_leg_gate_start(nao, clip, tmp_path):
     np.testing.assert_array_equal(plain.G.support.numpy(), np.eye(nao.dof))
 
 
+@pytest.mark.parametrize("yields", [True, False])
+def test_the_gate_takes_no_lsim_step_while_dances_fall(nao, clip, tmp_path, yields):
+    """With the stability term switched off (omega 0), an epoch whose dance falls leaves the gate
+    exactly where it was when the gate yields; L_sim alone would move it."""
+    cfg = _tiny_config(pretrain_epochs=2, epochs=1, windows_per_epoch=2, base_fractions=(0.5,), base_margin=0.0,
+                       double_support=False, d_warmup_epochs=0, omega=0.0, epsilon=0.0, gate_yields_when_falling=yields)
+    trainer = Trainer(nao, [clip], tmp_path, cfg)
+    for _ in range(cfg.pretrain_epochs):
+        trainer.pretrain_epoch()
+    with torch.no_grad():  # legs near their upper limits: the robot topples
+        trainer.G.head.bias[torch.from_numpy(leg_mask(nao))] = 3.0
+    gate_before = [p.detach().clone() for p in (trainer.G.gate_head.weight, trainer.G.gate_head.bias)]
+    head_before = trainer.G.head.weight.detach().clone()
+    record = trainer.adversarial_epoch()
+    trainer.close()
+    assert not record["stable"]  # G-only's dance falls: the case under test
+    assert not torch.equal(trainer.G.head.weight, head_before)  # the pose still learns from L_sim
+    moved = [not torch.equal(p, q) for p, q in zip((trainer.G.gate_head.weight, trainer.G.gate_head.bias), gate_before)]
+    assert moved == [not yields, not yields]
+
+
+def test_a_fall_after_a_stable_epoch_rolls_g_back(nao, clip, tmp_path):
+    """Stable epoch: G's state becomes the anchor. A fall next: G returns to exactly that state, its
+    step scale halves and it takes no step; the anchor stands again and the scale grows by 1.2."""
+    cfg = _tiny_config(pretrain_epochs=2, epochs=3, windows_per_epoch=2, base_fractions=(0.5,), base_margin=0.0,
+                       double_support=False, d_warmup_epochs=0)
+    trainer = Trainer(nao, [clip], tmp_path, cfg)
+    for _ in range(cfg.pretrain_epochs):
+        trainer.pretrain_epoch()
+    anchor = {k: v.clone() for k, v in trainer.G.state_dict().items()}
+    first = trainer.adversarial_epoch()
+    assert first["stable"] and not first["rolled_back"]  # near the stand pose after 2 epochs: it stands
+    with torch.no_grad():  # legs near their upper limits: the robot topples
+        trainer.G.head.bias[torch.from_numpy(leg_mask(nao))] = 3.0
+    second = trainer.adversarial_epoch()
+    assert not second["stable"] and second["rolled_back"] and second["step_scale"] == pytest.approx(0.5)
+    for k, v in trainer.G.state_dict().items():
+        assert torch.equal(v, anchor[k]), k
+    third = trainer.adversarial_epoch()
+    trainer.close()
+    assert third["stable"] and third["step_scale"] == pytest.approx(0.6)
+    assert third["mse"] == pytest.approx(first["mse"])  # the same dance as the anchor's
+
+
 # --- resume ---------------------------------------------------------------------------------
 class _Interrupt(Exception):
     pass
@@ -310,6 +354,16 @@ def test_resume_after_interrupt_equals_straight_run(nao, clip, tmp_path):
     assert [h["mse"] for h in straight.history] == [h["mse"] for h in resumed.history]
     np.testing.assert_array_equal(straight.buffer.angles, resumed.buffer.angles)
     np.testing.assert_array_equal(straight.buffer.fall, resumed.buffer.fall)
+
+
+def test_pretraining_lr_decays_on_a_half_cosine():
+    cfg = TrainConfig(pretrain_epochs=5, pretrain_lr=1e-2, pretrain_lr_end=0.1)
+    rates = [cfg.pretrain_lr_at(e) for e in range(5)]
+    assert rates[0] == pytest.approx(1e-2) and rates[-1] == pytest.approx(1e-3)
+    assert rates[2] == pytest.approx(0.5 * (1e-2 + 1e-3))  # half way down at the middle epoch
+    assert all(a > b for a, b in zip(rates, rates[1:]))
+    old = TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "pretrain_lr_end"})
+    assert old.pretrain_lr_at(4) == pytest.approx(1e-2)  # a state saved before the decay keeps a constant rate
 
 
 def test_replay_buffer_round_trip():

@@ -45,7 +45,7 @@ def train_command(
                                     help="Checkpoint folder (default: the user's checkpoints folder / ROBOT)."),
     epochs: int | None = typer.Option(None, "--epochs", min=0, help="Adversarial epochs (default 300)."),
     pretrain_epochs: int | None = typer.Option(None, "--pretrain-epochs", min=0,
-                                               help="Epochs of pre-training on L_sim alone (default 400)."),
+                                               help="Epochs of pre-training on L_sim alone (default 800)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
     force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
     seed: int = typer.Option(0, "--seed", help="Random seed (the same seed gives the same model)."),

@@ -13,7 +13,9 @@ Two phases, one epoch at a time, each epoch saved so a training can be resumed e
       and perturbed variants of those windows. Their F_t labels (Eq. 1-2) go into a replay buffer.
    c. D takes ``d_steps`` steps of Eq. 10 (BCE) on batches of new and replayed windows.
    d. G takes one step of Eq. 9 (alpha_t = 1, beta_t by Eq. 11) on the whole dances (MSE) and
-      the windows (stability term through D).
+      the windows (stability term through D). In an epoch whose dances fall, L_sim does not move
+      the amplitude gate; once an epoch has been stable, a fall instead returns G to the last
+      stable state and halves its step (``fall_rollback``).
 
 The G state of the stable epoch with the lowest MSE is kept as the "dancehat" model.
 """
@@ -56,14 +58,19 @@ class TrainConfig:
     """Hyper-parameters of a training (stored in the training state; a resume keeps them)."""
 
     seed: int = 0
-    pretrain_epochs: int = 400
+    pretrain_epochs: int = 800
     epochs: int = 300
     pretrain_lr: float = 3e-3
+    pretrain_lr_end: float = 0.1  # cosine decay of the pre-training lr to this share of pretrain_lr
     g_lr: float = 2e-4
     gate_weight_lr: float = 2e-3
     gate_bias_lr: float = 1.5e-2
     gate_momentum: float = 0.5
     gate_lr_after_stable: float = 0.3
+    gate_yields_when_falling: bool = True  # in an epoch whose dances fall, only the stability term moves the gate
+    fall_rollback: bool = True  # after a stable epoch, a fall returns G to the last stable state, with smaller steps
+    rollback_shrink: float = 0.5  # G's step scale after a rollback is multiplied by this
+    rollback_grow: float = 1.2  # ... and after each stable epoch by this (at most 1)
     pose_stability_weight: float = 0.0
     base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
     base_margin: float = 0.35  # the base must stand with this share of the human leg motion on top
@@ -94,7 +101,15 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in fields(cls)}
+        d = {"pretrain_lr_end": 1.0, **d}  # saved before the decay existed: a constant rate
         return cls(**{k: v for k, v in d.items() if k in names})
+
+    def pretrain_lr_at(self, epoch: int) -> float:
+        """The pre-training lr of epoch ``epoch`` (0-based): ``pretrain_lr`` decayed on a half cosine
+        to ``pretrain_lr_end * pretrain_lr`` at the last epoch, so G-only ends on a settled step."""
+        progress = epoch / max(1, self.pretrain_epochs - 1)
+        share = self.pretrain_lr_end + (1.0 - self.pretrain_lr_end) * 0.5 * (1.0 + math.cos(math.pi * progress))
+        return self.pretrain_lr * share
 
     @property
     def ramp_frames(self) -> int:
@@ -139,6 +154,8 @@ class EpochRecord:
     gate_body: float | None = None
     completion: list[float] = field(default_factory=list)
     timing: dict[str, float] = field(default_factory=dict)
+    rolled_back: bool = False
+    step_scale: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -206,7 +223,7 @@ class Trainer:
                            mean, std, init_pose=self.stand, base_pose=self.stand).to(self.device)
         self.D = Discriminator(DiscriminatorConfig(joints=J, hidden=cfg.d_hidden), robot.lower, robot.upper,
                                robot.velocity_limit).to(self.device)
-        gate = [] if self.G.gate_head is None else [self.G.gate_head.weight, self.G.gate_head.bias]
+        gate = self._gate_parameters()
         pose_params = [p for p in self.G.parameters() if all(p is not q for q in gate)]
         self.opt_pre = torch.optim.Adam(pose_params, lr=cfg.pretrain_lr)  # the gate stays open while G imitates
         groups = [{"params": pose_params, "lr": cfg.g_lr}]
@@ -239,6 +256,8 @@ class Trainer:
         self.base_fraction = 0.0
         self.leg_gate_start: float | None = None
         self.body_gate_start: float | None = None
+        self.anchor: dict[str, Any] | None = None  # G and its optimizer at the last stable epoch
+        self.step_scale = 1.0
         if state is not None:
             self._restore(state)
         else:
@@ -248,6 +267,10 @@ class Trainer:
                 self.G.set_support(support_projector(robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
         self.saved_epochs = self.done_epochs
+
+    def _gate_parameters(self) -> list[torch.nn.Parameter]:
+        """The amplitude gate's weight and bias (empty without a gate)."""
+        return [] if self.G.gate_head is None else [self.G.gate_head.weight, self.G.gate_head.bias]
 
     def choose_base_pose(self) -> tuple[float, np.ndarray]:
         """The pose G's amplitude gate closes onto: ``stand + s (median human pose - stand)``, with
@@ -344,6 +367,8 @@ class Trainer:
 
     def pretrain_epoch(self) -> dict[str, Any]:
         self.G.train()
+        for group in self.opt_pre.param_groups:
+            group["lr"] = self.config.pretrain_lr_at(self.pretrain_done)
         outs = self.generate_all()
         loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.targets)]).mean()
         self.opt_pre.zero_grad(set_to_none=True)
@@ -445,19 +470,24 @@ class Trainer:
         mse_value = float(sim_loss.detach())
         if stable:
             self.stable_epochs += 1
-            if self.stable_epochs == 1:  # found the boundary: from now on the gate moves more slowly
-                for group in self.opt_g.param_groups[1:]:
-                    group["lr"] *= cfg.gate_lr_after_stable
         key = (0.0 if stable else 1.0, -float(np.mean(completion)), mse_value)
         if self.best_key is None or key < self.best_key:
             # stable first, then the highest completion ratio, then the lowest MSE; the state that made this dance
             self.best_key = key
             self.best_state = ckpt.state_to_cpu(self.G.state_dict())
             self.best_epoch = self.done_epochs + 1
-        if self.adversarial_done >= cfg.d_warmup_epochs:  # D first learns G-only's dances
-            total = sim_loss + stab
+        rolled_back = self._track_stability(stable)
+        if self.adversarial_done >= cfg.d_warmup_epochs and not rolled_back:  # D first learns G-only's dances
+            self._set_g_learning_rates()
             self.opt_g.zero_grad(set_to_none=True)
-            total.backward()
+            gate = self._gate_parameters()
+            if stable or not gate or not cfg.gate_yields_when_falling:
+                (sim_loss + stab).backward()
+            else:  # a dance fell: L_sim keeps shaping the pose, but may not open the gate further
+                sim_loss.backward(retain_graph=True)
+                for p in gate:
+                    p.grad = None
+                stab.backward()
             torch.nn.utils.clip_grad_norm_(self.G.parameters(), cfg.grad_clip)
             self.opt_g.step()
             self.opt_d.zero_grad(set_to_none=True)  # D's grads from G's step are discarded
@@ -471,8 +501,41 @@ class Trainer:
             leg_scale=round(self.leg_scale, 4), blend_share=round(self.blend_share, 4),
             gate_legs=round(self._gate_means[0], 4), gate_body=round(self._gate_means[1], 4),
             completion=[round(c, 5) for c in completion], timing=clock.laps,
+            rolled_back=rolled_back, step_scale=round(self.step_scale, 4),
         )
         return rec.to_dict()
+
+    def _track_stability(self, stable: bool) -> bool:
+        """Keep G at its last stable state (``fall_rollback``); True when G was just rolled back.
+
+        A stable epoch becomes the anchor (G and its optimizer before this epoch's step) and lets
+        the step scale grow back; a fall after it restores the anchor, shrinks the step scale and
+        skips the G step, so the next tries start from a dance known to stand with smaller steps:
+        the gate settles at the fall boundary instead of swinging across it.
+        """
+        cfg = self.config
+        if not cfg.fall_rollback:
+            return False
+        if stable:
+            if self.anchor is not None:
+                self.step_scale = min(1.0, self.step_scale * cfg.rollback_grow)
+            self.anchor = {"generator": ckpt.state_to_cpu(self.G.state_dict()), "opt_g": _opt_state_cpu(self.opt_g)}
+            return False
+        if self.anchor is None:
+            return False
+        self.G.load_state_dict(self.anchor["generator"])
+        self.opt_g.load_state_dict(self.anchor["opt_g"])
+        self.step_scale *= cfg.rollback_shrink
+        return True
+
+    def _set_g_learning_rates(self) -> None:
+        """G's Adam rates: the configured ones (the gate's at ``gate_lr_after_stable`` once an epoch
+        has been stable: it then moves more slowly along the boundary), times the step scale."""
+        cfg = self.config
+        gate_share = cfg.gate_lr_after_stable if self.stable_epochs > 0 else 1.0
+        rates = [cfg.g_lr, cfg.gate_weight_lr * gate_share, cfg.gate_bias_lr * gate_share]
+        for group, rate in zip(self.opt_g.param_groups, rates):
+            group["lr"] = rate * self.step_scale
 
     def _window_accuracy(self, slots: np.ndarray) -> float:
         """Per-frame accuracy of D (threshold 0.5) on buffer slots."""
@@ -530,6 +593,7 @@ class Trainer:
             "elapsed_s": self.elapsed_s, "leg_scale": self.leg_scale,
             "blend_share": self.blend_share, "base_fraction": self.base_fraction,
             "leg_gate_start": self.leg_gate_start, "body_gate_start": self.body_gate_start,
+            "anchor": self.anchor, "step_scale": self.step_scale,
         }
 
     def _restore(self, s: dict[str, Any]) -> None:
@@ -556,6 +620,8 @@ class Trainer:
         self.base_fraction = float(s["base_fraction"])
         self.leg_gate_start = s.get("leg_gate_start")
         self.body_gate_start = s.get("body_gate_start")
+        self.anchor = s.get("anchor")
+        self.step_scale = float(s.get("step_scale", 1.0))
 
     def save(self) -> None:
         """Write ``train_state.pt``, ``model.pt``, the metrics log and the plot (each atomically)."""
