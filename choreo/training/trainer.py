@@ -71,6 +71,7 @@ class TrainConfig:
     fall_rollback: bool = True  # after a stable epoch, a fall returns G to the last stable state, with smaller steps
     rollback_shrink: float = 0.5  # G's step scale after a rollback is multiplied by this
     rollback_grow: float = 1.2  # ... and after each stable epoch by this (at most 1)
+    rollback_min_scale: float = 0.1  # ... but stays at least this: falls this close to the boundary are chaotic
     pose_stability_weight: float = 0.0
     base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
     base_margin: float = 0.35  # the base must stand with this share of the human leg motion on top
@@ -511,7 +512,9 @@ class Trainer:
         A stable epoch becomes the anchor (G and its optimizer before this epoch's step) and lets
         the step scale grow back; a fall after it restores the anchor, shrinks the step scale and
         skips the G step, so the next tries start from a dance known to stand with smaller steps:
-        the gate settles at the fall boundary instead of swinging across it.
+        the gate settles at the fall boundary instead of swinging across it. The scale stays at or
+        above ``rollback_min_scale``: at the boundary a fall can follow any step however small
+        (measured: NAO kept falling after steps scaled down to 1e-4), so shrinking further only stalls.
         """
         cfg = self.config
         if not cfg.fall_rollback:
@@ -525,7 +528,7 @@ class Trainer:
             return False
         self.G.load_state_dict(self.anchor["generator"])
         self.opt_g.load_state_dict(self.anchor["opt_g"])
-        self.step_scale *= cfg.rollback_shrink
+        self.step_scale = max(cfg.rollback_min_scale, self.step_scale * cfg.rollback_shrink)
         return True
 
     def _set_g_learning_rates(self) -> None:
