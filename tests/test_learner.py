@@ -317,11 +317,13 @@ def test_a_fall_after_a_stable_epoch_rolls_g_back(nao, clip, tmp_path):
         trainer.G.head.bias[torch.from_numpy(leg_mask(nao))] = 3.0
     second = trainer.adversarial_epoch()
     assert not second["stable"] and second["rolled_back"] and second["step_scale"] == pytest.approx(0.5)
+    assert second["stability_boost"] == pytest.approx(2.0)  # the next step leans on D twice as hard
     for k, v in trainer.G.state_dict().items():
         assert torch.equal(v, anchor[k]), k
     third = trainer.adversarial_epoch()
     trainer.close()
     assert third["stable"] and third["step_scale"] == pytest.approx(0.6)
+    assert third["stability_boost"] == pytest.approx(1.8)
     assert third["mse"] == pytest.approx(first["mse"])  # the same dance as the anchor's
 
 

@@ -72,6 +72,8 @@ class TrainConfig:
     rollback_shrink: float = 0.5  # G's step scale after a rollback is multiplied by this
     rollback_grow: float = 1.2  # ... and after each stable epoch by this (at most 1)
     rollback_min_scale: float = 0.1  # ... but stays at least this: falls this close to the boundary are chaotic
+    rollback_stability_gain: float = 2.0  # each rollback multiplies the stability term's weight by this
+    rollback_stability_decay: float = 0.9  # each stable epoch multiplies it by this (down to 1)
     pose_stability_weight: float = 0.0
     base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
     base_margin: float = 0.35  # the base must stand with this share of the human leg motion on top
@@ -157,6 +159,7 @@ class EpochRecord:
     timing: dict[str, float] = field(default_factory=dict)
     rolled_back: bool = False
     step_scale: float | None = None
+    stability_boost: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -259,6 +262,7 @@ class Trainer:
         self.body_gate_start: float | None = None
         self.anchor: dict[str, Any] | None = None  # G and its optimizer at the last stable epoch
         self.step_scale = 1.0
+        self.stability_boost = 1.0  # factor on the stability term, raised by rollbacks
         if state is not None:
             self._restore(state)
         else:
@@ -465,7 +469,7 @@ class Trainer:
         logits = self.D.logits(win)
         prob = torch.sigmoid(logits)
         mask = torch.from_numpy((np.arange(win.shape[1])[None, :] < valid[:, None]).astype(np.float32)).to(self.device)
-        stab = stability_loss(prob, mask, beta=self.beta, logits=logits)
+        stab = self.stability_boost * stability_loss(prob, mask, beta=self.beta, logits=logits)
         with torch.no_grad():
             bce = stability_loss(prob, mask, beta=torch.ones_like(prob), logits=logits)
         mse_value = float(sim_loss.detach())
@@ -503,6 +507,7 @@ class Trainer:
             gate_legs=round(self._gate_means[0], 4), gate_body=round(self._gate_means[1], 4),
             completion=[round(c, 5) for c in completion], timing=clock.laps,
             rolled_back=rolled_back, step_scale=round(self.step_scale, 4),
+            stability_boost=round(self.stability_boost, 4),
         )
         return rec.to_dict()
 
@@ -515,6 +520,9 @@ class Trainer:
         the gate settles at the fall boundary instead of swinging across it. The scale stays at or
         above ``rollback_min_scale``: at the boundary a fall can follow any step however small
         (measured: NAO kept falling after steps scaled down to 1e-4), so shrinking further only stalls.
+        Each rollback also doubles the weight of the stability term (``rollback_stability_gain``;
+        it decays by 0.9 a stable epoch, down to 1): the step from the anchor then leans toward
+        what D predicts stands, instead of repeating the step that fell.
         """
         cfg = self.config
         if not cfg.fall_rollback:
@@ -522,6 +530,7 @@ class Trainer:
         if stable:
             if self.anchor is not None:
                 self.step_scale = min(1.0, self.step_scale * cfg.rollback_grow)
+                self.stability_boost = max(1.0, self.stability_boost * cfg.rollback_stability_decay)
             self.anchor = {"generator": ckpt.state_to_cpu(self.G.state_dict()), "opt_g": _opt_state_cpu(self.opt_g)}
             return False
         if self.anchor is None:
@@ -529,6 +538,7 @@ class Trainer:
         self.G.load_state_dict(self.anchor["generator"])
         self.opt_g.load_state_dict(self.anchor["opt_g"])
         self.step_scale = max(cfg.rollback_min_scale, self.step_scale * cfg.rollback_shrink)
+        self.stability_boost *= cfg.rollback_stability_gain
         return True
 
     def _set_g_learning_rates(self) -> None:
@@ -596,7 +606,7 @@ class Trainer:
             "elapsed_s": self.elapsed_s, "leg_scale": self.leg_scale,
             "blend_share": self.blend_share, "base_fraction": self.base_fraction,
             "leg_gate_start": self.leg_gate_start, "body_gate_start": self.body_gate_start,
-            "anchor": self.anchor, "step_scale": self.step_scale,
+            "anchor": self.anchor, "step_scale": self.step_scale, "stability_boost": self.stability_boost,
         }
 
     def _restore(self, s: dict[str, Any]) -> None:
@@ -625,6 +635,7 @@ class Trainer:
         self.body_gate_start = s.get("body_gate_start")
         self.anchor = s.get("anchor")
         self.step_scale = float(s.get("step_scale", 1.0))
+        self.stability_boost = float(s.get("stability_boost", 1.0))
 
     def save(self) -> None:
         """Write ``train_state.pt``, ``model.pt``, the metrics log and the plot (each atomically)."""
