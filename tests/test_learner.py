@@ -366,6 +366,10 @@ def test_pretraining_lr_decays_on_a_half_cosine():
     assert all(a > b for a, b in zip(rates, rates[1:]))
     old = TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "pretrain_lr_end"})
     assert old.pretrain_lr_at(4) == pytest.approx(1e-2)  # a state saved before the decay keeps a constant rate
+    older = TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items()
+                                   if k not in ("gate_yields_when_falling", "fall_rollback")})
+    assert not older.gate_yields_when_falling and not older.fall_rollback  # and resumes as it was trained
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
 
 
 def test_replay_buffer_round_trip():

@@ -104,7 +104,8 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in fields(cls)}
-        d = {"pretrain_lr_end": 1.0, **d}  # saved before the decay existed: a constant rate
+        # saved before these existed: a constant pre-training rate, no gate yield, no rollback
+        d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def pretrain_lr_at(self, epoch: int) -> float:
