@@ -27,10 +27,10 @@ import numpy as np
 from choreo.errors import RenderError
 
 BACKENDS = ("egl", "osmesa")
+"""Headless backends tried in this order."""
 PACK_INVERT = True
 """Read rows top row first where the GL offers ``GL_MESA_pack_invert`` (False: always bottom-up)."""
 GL_PACK_INVERT_MESA = 0x8758  # the pixel-store parameter of GL_MESA_pack_invert
-"""Headless backends tried in this order."""
 
 SYSTEM_PACKAGES = {
     "egl": ("libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libopengl0"),
@@ -203,7 +203,7 @@ class OffscreenRenderer:
         if self.top_down:
             from OpenGL import GL
 
-            GL.glPixelStorei(GL_PACK_INVERT_MESA, GL.GL_TRUE)  # set each time: MuJoCo may reset the pack state
+            GL.glPixelStorei(GL_PACK_INVERT_MESA, GL.GL_TRUE)  # before each read: cheap, and no other GL user can have unset it
         if channels == "rgb":
             mujoco.mjr_readPixels(out, None, self._rect, self._context)
         else:

@@ -91,10 +91,8 @@ class VideoEncoder:
             cmd += ["-i", str(self.audio)]
         if self.bottom_up:
             cmd += ["-vf", "vflip"]
-        cmd += ["-map", "0:v:0", "-c:v", "libx264", "-preset", PRESET]
-        if X264_PARAMS:
-            cmd += ["-x264-params", X264_PARAMS]
-        cmd += ["-crf", str(CRF), "-pix_fmt", "yuv420p"]
+        cmd += ["-map", "0:v:0", "-c:v", "libx264", "-preset", PRESET, "-x264-params", X264_PARAMS,
+                "-crf", str(CRF), "-pix_fmt", "yuv420p"]
         if self.audio is not None:
             cmd += ["-map", "1:a:0", "-c:a", "aac", "-b:a", AUDIO_BITRATE, "-ac", "2", "-af", "apad"]
         cmd += ["-t", duration, "-movflags", "+faststart", "-f", "mp4", str(out)]
