@@ -203,7 +203,7 @@ class OffscreenRenderer:
         if self.top_down:
             from OpenGL import GL
 
-            GL.glPixelStorei(GL_PACK_INVERT_MESA, GL.GL_TRUE)  # before each read: cheap, and no other GL user can have unset it
+            GL.glPixelStorei(GL_PACK_INVERT_MESA, GL.GL_TRUE)  # before each read: cheap, and never stale
         if channels == "rgb":
             mujoco.mjr_readPixels(out, None, self._rect, self._context)
         else:
