@@ -22,7 +22,7 @@ from choreo.preview import gl
 from choreo.preview.camera import camera_path
 from choreo.preview.motion import kinematic_poses, physics_poses
 from choreo.preview.overlay import Overlay, Patch
-from choreo.preview.video import BackgroundWriter
+from choreo.preview.video import BackgroundWriter, VideoEncoder
 from choreo.robot import load_robot
 from choreo.trajectory import Trajectory
 
@@ -205,13 +205,17 @@ class _RecordingEncoder:
 
 
 def test_background_writer_keeps_the_frame_order_while_reusing_buffers():
+    def finish(index: int, frame: np.ndarray) -> None:  # as the overlays do, in the writer thread
+        frame[1] = index + 100
+
     encoder = _RecordingEncoder()
-    with BackgroundWriter(encoder, (4, 6, 3), buffers=2) as writer:
+    with BackgroundWriter(encoder, (4, 6, 3), buffers=2, finish=finish) as writer:
         for i in range(40):
             buffer = writer.buffer()
             buffer[:] = i
-            writer.submit(buffer)
+            writer.submit(buffer, i)
     assert [int(f[0, 0, 0]) for f in encoder.frames] == list(range(40))
+    assert [int(f[1, 0, 0]) for f in encoder.frames] == [i + 100 for i in range(40)]
 
 
 def test_background_writer_raises_the_encoders_error_in_the_caller():
@@ -378,21 +382,45 @@ def test_rasterizer_threads_leave_a_users_setting_alone(monkeypatch):
     assert gl.os.environ["LP_NUM_THREADS"] == "3"
 
 
-@pytest.mark.parametrize("look", ["fast", "high"])  # high is multisampled: BGR reads resolve it first
-def test_bgr_frames_are_the_rgb_frames_with_channels_swapped(nao, look):
+@pytest.mark.parametrize("look", ["fast", "high"])  # high is multisampled: RGBA reads resolve it first
+def test_rgba_frames_are_the_rgb_frames_with_alpha(nao, look):
     from choreo.preview import render as preview_render
 
     dance = _dance(nao, 1.0, moves=True)
     options = PreviewOptions(width=160, height=96, fps=FPS, quality=look, kinematic=True)
     plan = preview_render._plan(nao, dance, np.array([0.5]), options, video=False)
     frames = {}
-    for channels in ("rgb", "bgr"):
+    for channels in ("rgb", "rgba"):
         with preview_render._FrameMaker(nao, plan, options, channels=channels) as maker:
             frames[channels] = maker.frame(0)
-    rgb, bgr = frames["rgb"], frames["bgr"]
+    rgb, rgba = frames["rgb"], frames["rgba"]
     assert rgb.std() > 5  # a picture, not a blank frame
-    assert not np.array_equal(rgb, bgr)  # the channels really are in another order
-    np.testing.assert_array_equal(rgb, bgr[..., ::-1])
+    assert rgba.shape == rgb.shape[:2] + (4,)
+    np.testing.assert_array_equal(rgb, rgba[..., :3])
+
+
+@pytest.mark.parametrize("channels", ["rgb", "rgba"])
+def test_encoder_converts_colours_as_ffmpeg_does(tmp_path, channels):
+    """Frames converted to yuv420p in-process decode to the same colours as when ffmpeg converts them."""
+    import cv2
+
+    blocks = np.random.default_rng(0).integers(0, 256, (6, 6, 10, 3), dtype=np.uint8)
+    rgb = blocks.repeat(16, axis=1).repeat(16, axis=2)  # flat 16x16 colour blocks, 160x96
+    frames = rgb if channels == "rgb" else np.concatenate([rgb, np.full_like(rgb[..., :1], 255)], axis=-1)
+    threads = cv2.getNumThreads()
+    decoded = {}
+    for convert in (True, False):
+        out = tmp_path / f"{channels}_{convert}.mp4"
+        with VideoEncoder(out, 160, 96, 10.0, len(frames), channels=channels, convert=convert) as encoder:
+            for frame in frames:
+                encoder.write(frame)
+        decoded[convert] = _frames(out).astype(np.int16)
+    assert cv2.getNumThreads() == threads  # the encoder's one-thread setting is undone
+    assert decoded[True].shape == rgb.shape
+    error = np.abs(decoded[True] - rgb).mean(axis=(0, 1, 2))
+    swapped = np.abs(decoded[True] - rgb[..., ::-1]).mean(axis=(0, 1, 2))
+    assert error.max() < 8 and swapped[[0, 2]].min() > 10 * error.max()  # the colours, in their order
+    assert np.abs(decoded[True] - decoded[False]).mean() < 3  # rounding and chroma siting differ by 1-2 levels
 
 
 def test_top_down_reads_are_the_bottom_up_frames_flipped(nao, monkeypatch):

@@ -147,16 +147,19 @@ def activate(backend: str) -> None:
 
 
 class OffscreenRenderer:
-    """Renders ``model``'s scene off-screen into ``width`` x ``height`` RGB (or BGR) buffers.
+    """Renders ``model``'s scene off-screen into ``width`` x ``height`` RGB (or RGBA) buffers.
 
     A thin layer over MuJoCo's documented rendering calls (``mjv_updateScene``, ``mjr_render``,
     ``mjr_readPixels``). Where the GL has Mesa's ``GL_MESA_pack_invert`` (Mesa's software
     renderers do) the rows are read top row first at no cost (:attr:`top_down`); elsewhere they
     stay in OpenGL's bottom-up order, which ffmpeg's ``vflip`` undoes more cheaply than a copy.
-    ``channels="bgr"`` reads the pixels blue first, straight from the framebuffer with
-    ``glReadPixels``: as fast as RGB, and ffmpeg converts BGR to yuv420p on its fast unscaled path.
+    ``channels="rgba"`` reads the framebuffer's own four channels with ``glReadPixels``: a copy,
+    about 0.3 ms at 1280x720 on llvmpipe, where packing to RGB takes 0.8-1.4 ms (docs/performance.md).
     Close it (or use it as a context manager) when done.
     """
+
+    CHANNELS = {"rgb": 3, "rgba": 4}
+    """Channel orders :meth:`render` writes, and their channel counts."""
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int, max_geom: int = 10000) -> None:
         self.model, self.width, self.height = model, int(width), int(height)
@@ -188,15 +191,16 @@ class OffscreenRenderer:
 
     def render(self, data: mujoco.MjData, camera: mujoco.MjvCamera, out: np.ndarray,
                channels: str = "rgb") -> np.ndarray:
-        """Draw ``data`` seen by ``camera`` into ``out`` (height, width, 3) uint8, top row first if
+        """Draw ``data`` seen by ``camera`` into ``out`` (height, width, 3 or 4) uint8, top row first if
         :attr:`top_down` (else bottom row first), with the colour channels in ``channels`` order
-        ("rgb" or "bgr")."""
+        ("rgb", or "rgba": the framebuffer's alpha as it is, which the encoder ignores)."""
         if self._context is None:
             raise RenderError("the renderer is closed")
-        if out.shape != (self.height, self.width, 3) or out.dtype != np.uint8 or not out.flags.c_contiguous:
-            raise RenderError(f"render buffer must be C-contiguous ({self.height}, {self.width}, 3) uint8")
-        if channels not in ("rgb", "bgr"):
-            raise RenderError(f"unknown channel order {channels!r}; use 'rgb' or 'bgr'")
+        if channels not in self.CHANNELS:
+            raise RenderError(f"unknown channel order {channels!r}; use 'rgb' or 'rgba'")
+        shape = (self.height, self.width, self.CHANNELS[channels])
+        if out.shape != shape or out.dtype != np.uint8 or not out.flags.c_contiguous:
+            raise RenderError(f"render buffer must be C-contiguous {shape} uint8")
         self._gl.make_current()
         mujoco.mjv_updateScene(self.model, data, self.option, None, camera, mujoco.mjtCatBit.mjCAT_ALL, self.scene)
         mujoco.mjr_render(self._rect, self.scene, self._context)
@@ -207,11 +211,11 @@ class OffscreenRenderer:
         if channels == "rgb":
             mujoco.mjr_readPixels(out, None, self._rect, self._context)
         else:
-            self._read_bgr(out)
+            self._read_rgba(out)
         return out
 
-    def _read_bgr(self, out: np.ndarray) -> None:
-        """``mjr_readPixels`` with GL_BGR: resolve the multisampled buffer if any, read, rebind."""
+    def _read_rgba(self, out: np.ndarray) -> None:
+        """``mjr_readPixels`` with GL_RGBA: resolve the multisampled buffer if any, read, rebind."""
         from OpenGL import GL  # imported after the context exists: PyOpenGL's platform is set by then
 
         ctx = self._context
@@ -224,7 +228,7 @@ class OffscreenRenderer:
             source = ctx.offFBO_r
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, source)
         GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
-        GL.glReadPixels(0, 0, self.width, self.height, GL.GL_BGR, GL.GL_UNSIGNED_BYTE, out)
+        GL.glReadPixels(0, 0, self.width, self.height, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE, out)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, ctx)
 
     def close(self) -> None:

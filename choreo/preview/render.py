@@ -143,14 +143,15 @@ def render_video(robot: Robot, trajectory: Trajectory | None, output: Path, opti
 
 
 def _render_frames(maker: _FrameMaker, encoder: VideoEncoder, n: int, progress: Progress | None) -> None:
-    """Render the frames while a writer thread pipes the previous ones to ffmpeg.
+    """Render the frames while a writer thread finishes the previous ones (overlays, human panel)
+    and pipes them to ffmpeg.
 
-    The overlap matters on 2 cores: piping a 1280x720 frame waits for ffmpeg, and Mesa's
-    rasterizer threads wait for nothing but the CPU (docs/performance.md, Preview).
+    The overlap matters on 2 cores: the render loop is the longest chain, and piping a 1280x720
+    frame waits for ffmpeg (docs/performance.md, Preview).
     """
-    with BackgroundWriter(encoder, (maker.height, maker.width, 3)) as writer:
+    with BackgroundWriter(encoder, maker.buffer_shape, finish=maker.finish) as writer:
         for i in range(n):
-            writer.submit(maker.frame(i, writer.buffer()))
+            writer.submit(maker.render(i, writer.buffer()), i)
             if progress is not None:
                 progress(i + 1, n)
 
@@ -278,16 +279,18 @@ class _FrameMaker:
 
     Frames come top row first where the renderer can read them so (:attr:`top_down`), else
     bottom row first (OpenGL's order, see :class:`gl.OffscreenRenderer`), with the colour
-    channels in ``channels`` order: BGR for video, which ffmpeg converts faster, RGB for stills.
-    Overlays are drawn through an upright (and, for BGR, channel-reversed) view; the encoder
-    flips bottom-up video.
+    channels in ``channels`` order: RGBA for video (the cheapest read; the encoder drops alpha),
+    RGB for stills. Overlays are drawn through an upright RGB view; the encoder flips bottom-up
+    video.
     """
 
-    def __init__(self, robot: Robot, plan: _Plan, options: PreviewOptions, channels: str = "bgr") -> None:
+    def __init__(self, robot: Robot, plan: _Plan, options: PreviewOptions, channels: str = "rgba") -> None:
         self.plan = plan
         self.channels = channels
         look = quality(options.quality)
         self.width, self.height = options.width, options.height
+        depth = gl.OffscreenRenderer.CHANNELS[channels]
+        self.buffer_shape = (self.height, self.width, depth)
         self.view_width = self.width - (plan.human.width if plan.human is not None else 0)
         self.model = render_model(robot, self.view_width, self.height, look)
         faces = visual_faces(self.model)
@@ -301,7 +304,7 @@ class _FrameMaker:
                                         float(self.model.vis.global_.fovy), aspect, orbit_period_s=orbit_period)
         self.camera = mujoco.MjvCamera()
         self.view_buffer = (None if plan.human is None
-                            else np.zeros((self.height, self.view_width, 3), dtype=np.uint8))
+                            else np.zeros((self.height, self.view_width, depth), dtype=np.uint8))
         song = plan.song.stem if plan.song is not None else None
         mode = {"physics": "simulated (MuJoCo)", "kinematic": "kinematic poses", "stand": "stand pose"}[plan.mode]
         self.overlay = Overlay(self.width, self.height, plan.duration_s, robot.config.display_name or robot.name,
@@ -315,25 +318,32 @@ class _FrameMaker:
         apply_flags(self.renderer.scene, look)
 
     def new_buffer(self) -> np.ndarray:
-        return np.zeros((self.height, self.width, 3), dtype=np.uint8)
+        return np.zeros(self.buffer_shape, dtype=np.uint8)
 
     def frame(self, i: int, out: np.ndarray | None = None) -> np.ndarray:
-        """Frame ``i`` into ``out`` (height, width, 3) uint8 (default: a new buffer), top row first
+        """Frame ``i`` into ``out`` of :attr:`buffer_shape` uint8 (default: a new buffer), top row first
         if :attr:`top_down` (else bottom row first), channels in :attr:`channels` order."""
-        out = self.new_buffer() if out is None else out
+        return self.finish(i, self.render(i, self.new_buffer() if out is None else out))
+
+    def render(self, i: int, out: np.ndarray) -> np.ndarray:
+        """The robot's view of frame ``i`` into ``out`` (the GL part; call from one thread)."""
         self.data.qpos[:] = self.plan.qpos[i]
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
         self.path.apply(self.camera, i)
-        upright = out if self.top_down else out[::-1]  # the same pixels, top row first, in RGB order
-        if self.channels == "bgr":
-            upright = upright[..., ::-1]
-        t = float(self.plan.times[i])
         if self.plan.human is None:
             self.renderer.render(self.data, self.camera, out, self.channels)
         else:
             self.renderer.render(self.data, self.camera, self.view_buffer, self.channels)
             out[:, :self.view_width] = self.view_buffer
+        return out
+
+    def finish(self, i: int, out: np.ndarray) -> np.ndarray:
+        """Add frame ``i``'s human panel and overlays to ``out`` from :meth:`render` (no GL: may run
+        in another thread, one frame at a time)."""
+        upright = (out if self.top_down else out[::-1])[..., :3]  # the same pixels, top row first, RGB
+        t = float(self.plan.times[i])
+        if self.plan.human is not None:
             upright[:, self.view_width:] = self.plan.human.render(t)
         self.overlay.draw(upright, t)
         return out

@@ -1,6 +1,8 @@
-"""Encoding: raw RGB frames piped to ffmpeg (from imageio-ffmpeg), H.264 + AAC in an MP4.
+"""Encoding: frames piped to ffmpeg (from imageio-ffmpeg), H.264 + AAC in an MP4.
 
-Frames go through a pipe (no temporary images). The MP4 is written to a temporary file beside the
+Frames are converted to YUV 4:2:0 in this process (OpenCV's SIMD conversion: about 0.6 ms of CPU
+a 1280x720 frame, where ffmpeg's own RGB-to-yuv420p path is plain C at 2-2.5 ms) and go through a
+pipe (no temporary images), half the bytes of RGB. The MP4 is written to a temporary file beside the
 output and renamed onto it only when ffmpeg has finished cleanly, so an interrupted render
 (Ctrl-C, an error) leaves no broken video behind.
 """
@@ -12,6 +14,7 @@ import queue
 import subprocess
 import tempfile
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 
@@ -29,8 +32,10 @@ X264_PARAMS = "deblock=0,0"
 CRF = 23
 """x264 constant-rate factor (lower: better and bigger)."""
 AUDIO_BITRATE = "160k"
-PIXEL_FORMATS = {"rgb": "rgb24", "bgr": "bgr24"}
-"""ffmpeg's raw input format for each channel order."""
+AAC_CODER = "fast"
+"""ffmpeg's AAC coder: 'fast' takes 25-40 % less CPU than the default 'twoloop' (docs/performance.md)."""
+PIXEL_FORMATS = {"rgb": "rgb24", "rgba": "rgba"}
+"""ffmpeg's raw input format for each channel order, when ffmpeg converts the frames itself."""
 
 
 def ffmpeg_exe() -> str:
@@ -57,25 +62,29 @@ class VideoEncoder:
 
     ``audio_start_s`` is the song time of the first frame. The audio track is cut (or padded with
     silence) to the video's length ``frames / fps``. ``bottom_up``: frames come bottom row first (as
-    OpenGL reads them); ffmpeg flips them. ``channels``: "rgb", or "bgr" (blue first), which ffmpeg
-    converts to yuv420p about 1 ms a 1280x720 frame faster. Use as a context manager; :meth:`write`
-    each frame.
+    OpenGL reads them); ffmpeg flips them. ``channels``: "rgb", or "rgba" (alpha ignored).
+    ``convert``: True converts each frame to yuv420p here (:meth:`write`, in the calling thread,
+    which OpenCV leaves free to run beside Python); False pipes the RGB(A) bytes for ffmpeg to
+    convert. Use as a context manager; :meth:`write` each frame.
     """
 
     def __init__(self, path: Path, width: int, height: int, fps: float, frames: int,
                  audio: Path | None = None, audio_start_s: float = 0.0, bottom_up: bool = False,
-                 channels: str = "rgb") -> None:
+                 channels: str = "rgb", convert: bool = True) -> None:
         if width % 2 or height % 2:
             raise RenderError(f"H.264 needs an even frame size, got {width}x{height}")
         if channels not in PIXEL_FORMATS:
-            raise RenderError(f"unknown channel order {channels!r}; use 'rgb' or 'bgr'")
-        self.pixel_format = PIXEL_FORMATS[channels]
+            raise RenderError(f"unknown channel order {channels!r}; use 'rgb' or 'rgba'")
+        self.channels = channels
+        self.convert = bool(convert)
+        self.pixel_format = "yuv420p" if self.convert else PIXEL_FORMATS[channels]
         self.path = Path(path)
         self.width, self.height, self.fps, self.frames = int(width), int(height), float(fps), int(frames)
         self.audio = Path(audio) if audio is not None else None
         self.audio_start_s = float(audio_start_s)
         self.bottom_up = bool(bottom_up)
         self.written = 0
+        self._yuv: np.ndarray | None = None
         self._stack = contextlib.ExitStack()
         self._proc: subprocess.Popen | None = None
         self._log = None
@@ -94,7 +103,8 @@ class VideoEncoder:
         cmd += ["-map", "0:v:0", "-c:v", "libx264", "-preset", PRESET, "-x264-params", X264_PARAMS,
                 "-crf", str(CRF), "-pix_fmt", "yuv420p"]
         if self.audio is not None:
-            cmd += ["-map", "1:a:0", "-c:a", "aac", "-b:a", AUDIO_BITRATE, "-ac", "2", "-af", "apad"]
+            cmd += ["-map", "1:a:0", "-c:a", "aac", "-aac_coder", AAC_CODER, "-b:a", AUDIO_BITRATE, "-ac", "2",
+                    "-af", "apad"]
         cmd += ["-t", duration, "-movflags", "+faststart", "-f", "mp4", str(out)]
         return cmd
 
@@ -102,6 +112,13 @@ class VideoEncoder:
         self._stack = contextlib.ExitStack()
         tmp = self._stack.enter_context(atomic_path(self.path, suffix=".mp4"))
         self._log = self._stack.enter_context(tempfile.TemporaryFile())
+        if self.convert:
+            import cv2  # imported here: 0.1 s of start-up that only videos need
+
+            # one thread: OpenCV's pool threads spin between frames, which cost more CPU than the
+            # 0.6 ms conversion and slowed the whole preview by 10-20 % on 2 cores
+            self._stack.callback(cv2.setNumThreads, cv2.getNumThreads())
+            cv2.setNumThreads(1)
         try:
             self._proc = subprocess.Popen(self.command(tmp), stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                                           stderr=self._log, start_new_session=True)  # Ctrl-C reaches us only
@@ -112,17 +129,28 @@ class VideoEncoder:
         return self
 
     def write(self, frame: np.ndarray) -> None:
-        """Append one frame (height, width, 3) uint8."""
-        if frame.shape != (self.height, self.width, 3) or frame.dtype != np.uint8:
-            raise RenderError(f"frame of shape {frame.shape} {frame.dtype}; "
-                              f"expected ({self.height}, {self.width}, 3) uint8")
+        """Append one frame (height, width, channels) uint8."""
+        shape = (self.height, self.width, len(self.channels))
+        if frame.shape != shape or frame.dtype != np.uint8:
+            raise RenderError(f"frame of shape {frame.shape} {frame.dtype}; expected {shape} uint8")
         assert self._proc is not None and self._proc.stdin is not None
+        data = self._to_yuv(frame) if self.convert else np.ascontiguousarray(frame)
         try:
-            self._proc.stdin.write(memoryview(np.ascontiguousarray(frame)).cast("B"))
+            self._proc.stdin.write(memoryview(data).cast("B"))
         except BrokenPipeError:
             self._proc.wait()
             raise RenderError(f"ffmpeg stopped while encoding: {self._error_text()}") from None
         self.written += 1
+
+    def _to_yuv(self, frame: np.ndarray) -> np.ndarray:
+        """``frame`` (height, width, channels) as planar yuv420p (BT.601, limited range, as ffmpeg's own
+        conversion): (height * 3 // 2, width) uint8, Y then U then V, in a buffer reused each frame."""
+        import cv2
+
+        if self._yuv is None:
+            self._yuv = np.empty((self.height * 3 // 2, self.width), dtype=np.uint8)
+        code = cv2.COLOR_RGBA2YUV_I420 if self.channels == "rgba" else cv2.COLOR_RGB2YUV_I420
+        return cv2.cvtColor(frame, code, dst=self._yuv)
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
@@ -164,16 +192,20 @@ class BackgroundWriter:
     """Feeds a :class:`VideoEncoder` from a thread, so frame i + 1 renders while frame i is piped.
 
     Frames live in a small pool of ``buffers`` arrays of ``shape`` uint8: take one with
-    :meth:`buffer`, fill it, hand it over with :meth:`submit`. An error in the writer thread (ffmpeg
-    stopped) is raised in the caller at the next :meth:`buffer` or on exit. Use as a context manager.
+    :meth:`buffer`, fill it, hand it over with :meth:`submit`. ``finish(index, frame)``, if given,
+    completes each frame in place in the writer thread before it is encoded. An error in the writer
+    thread (ffmpeg stopped, ``finish`` failed) is raised in the caller at the next :meth:`buffer` or
+    on exit. Use as a context manager.
     """
 
-    def __init__(self, encoder: VideoEncoder, shape: tuple[int, ...], buffers: int = 3) -> None:
+    def __init__(self, encoder: VideoEncoder, shape: tuple[int, ...], buffers: int = 3,
+                 finish: Callable[[int, np.ndarray], object] | None = None) -> None:
         self.encoder = encoder
+        self.finish = finish
         self._free: queue.Queue[np.ndarray] = queue.Queue()
         for _ in range(max(2, int(buffers))):
             self._free.put(np.zeros(shape, dtype=np.uint8))
-        self._full: queue.Queue[np.ndarray | None] = queue.Queue()
+        self._full: queue.Queue[tuple[int, np.ndarray] | None] = queue.Queue()
         self._error: BaseException | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="choreo-video-writer", daemon=True)
@@ -191,16 +223,19 @@ class BackgroundWriter:
             except queue.Empty:
                 continue
 
-    def submit(self, frame: np.ndarray) -> None:
-        """Queue a buffer from :meth:`buffer`, now holding a frame, for writing."""
-        self._full.put(frame)
+    def submit(self, frame: np.ndarray, index: int = 0) -> None:
+        """Queue a buffer from :meth:`buffer`, now holding frame ``index``, for writing."""
+        self._full.put((index, frame))
 
     def _run(self) -> None:
         while True:
-            frame = self._full.get()
-            if frame is None or self._stop.is_set():
+            item = self._full.get()
+            if item is None or self._stop.is_set():
                 return
+            index, frame = item
             try:
+                if self.finish is not None:
+                    self.finish(index, frame)
                 self.encoder.write(frame)
             except BaseException as exc:  # handed to the caller
                 self._error = exc
