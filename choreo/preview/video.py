@@ -63,9 +63,9 @@ class VideoEncoder:
     ``audio_start_s`` is the song time of the first frame. The audio track is cut (or padded with
     silence) to the video's length ``frames / fps``. ``bottom_up``: frames come bottom row first (as
     OpenGL reads them); ffmpeg flips them. ``channels``: "rgb", or "rgba" (alpha ignored).
-    ``convert``: True converts each frame to yuv420p here (:meth:`write`, in the calling thread,
-    which OpenCV leaves free to run beside Python); False pipes the RGB(A) bytes for ffmpeg to
-    convert. Use as a context manager; :meth:`write` each frame.
+    ``convert``: True converts each frame to yuv420p here, in the thread that calls :meth:`write`
+    (OpenCV releases the GIL, so it runs beside the render loop); False pipes the RGB(A) bytes for
+    ffmpeg to convert. Use as a context manager; :meth:`write` each frame.
     """
 
     def __init__(self, path: Path, width: int, height: int, fps: float, frames: int,
@@ -109,12 +109,12 @@ class VideoEncoder:
         return cmd
 
     def __enter__(self) -> VideoEncoder:
+        import cv2  # imported here, before any file exists: 0.1 s of start-up that only videos need
+
         self._stack = contextlib.ExitStack()
         tmp = self._stack.enter_context(atomic_path(self.path, suffix=".mp4"))
         self._log = self._stack.enter_context(tempfile.TemporaryFile())
         if self.convert:
-            import cv2  # imported here: 0.1 s of start-up that only videos need
-
             # one thread: OpenCV's pool threads spin between frames, which cost more CPU than the
             # 0.6 ms conversion and slowed the whole preview by 10-20 % on 2 cores
             self._stack.callback(cv2.setNumThreads, cv2.getNumThreads())
