@@ -40,6 +40,7 @@ class GeneratorConfig:
     decoder_dilations: tuple[int, ...] = (1, 2, 4, 8, 16)
     kernel: int = 3
     amplitude_gate: bool = True
+    leg_smoothing: float = 0.0  # Gaussian sigma (frames at 100 fps) on the legs' deviation; 0: none
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -95,6 +96,9 @@ class Generator(nn.Module):
         base = (lower + upper) / 2 if base_pose is None else np.clip(np.asarray(base_pose, np.float32), lower, upper)
         self.register_buffer("base_pose", torch.from_numpy(base.astype(np.float32).copy()))
         self.register_buffer("support", torch.eye(J))  # (J, J) map of deviations from the base pose
+        self.register_buffer("smoothed", torch.zeros(J))  # (J,) 1 on the joints whose deviation is smoothed
+        kernel = gaussian_kernel(config.leg_smoothing)
+        self.register_buffer("smoothing_kernel", torch.from_numpy(kernel.astype(np.float32)), persistent=False)
         self.patchify = nn.Conv1d(config.feature_dim, C, config.stride, stride=config.stride)
         self.encoder = nn.Sequential(*[_ResidualBlock(C, config.kernel, d) for d in config.encoder_dilations])
         self.decoder = nn.Sequential(*[_ResidualBlock(C, config.kernel, d) for d in config.decoder_dilations])
@@ -123,7 +127,8 @@ class Generator(nn.Module):
         c = self.config
         halo = (c.kernel - 1) // 2
         internal = halo * (sum(c.encoder_dilations) + sum(c.decoder_dilations)) + 2  # +2: patch and interpolation
-        return internal * c.stride
+        smoothing = -(-(self.smoothing_kernel.numel() // 2) // c.stride)  # the leg filter's half-width, in strides
+        return (internal + smoothing) * c.stride
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         """Angles (B, T, J) rad for raw features (B, T, F) at 100 fps.
@@ -154,12 +159,33 @@ class Generator(nn.Module):
         return pose, gate
 
     def compose(self, pose: torch.Tensor, gate: torch.Tensor | None) -> torch.Tensor:
-        """``clip(base + S (gate * (pose - base)))``: the gate scales the pose's deviation from the
-        base pose and the support map ``S`` (:meth:`set_support`; identity by default) keeps the
-        part the robot can do on two planted feet; the result is clipped to the joint limits."""
+        """``clip(base + S smooth(gate * (pose - base)))``: the gate scales the pose's deviation from
+        the base pose, ``smooth`` low-passes it on the joints of :meth:`set_smoothed_joints` (a
+        Gaussian of ``config.leg_smoothing`` frames; none by default), and the support map ``S``
+        (:meth:`set_support`; identity by default) keeps the part the robot can do on two planted
+        feet; the result is clipped to the joint limits."""
         deviation = pose - self.base_pose if gate is None else gate * (pose - self.base_pose)
+        deviation = self._smooth(deviation)
         out = self.base_pose + deviation @ self.support.T
         return torch.minimum(torch.maximum(out, self.lower), self.upper)
+
+    def _smooth(self, deviation: torch.Tensor) -> torch.Tensor:
+        """(B, T, J) -> (B, T, J): the Gaussian low-pass on the smoothed joints, the ends held."""
+        half = self.smoothing_kernel.numel() // 2
+        if half == 0 or not bool(self.smoothed.any()):
+            return deviation
+        B, T, J = deviation.shape
+        x = F.pad(deviation.transpose(1, 2).reshape(B * J, 1, T), (half, half), mode="replicate")
+        low = F.conv1d(x, self.smoothing_kernel.view(1, 1, -1)).view(B, J, T).transpose(1, 2)
+        return deviation + self.smoothed * (low - deviation)
+
+    def set_smoothed_joints(self, mask: np.ndarray) -> None:
+        """Low-pass the deviation of the joints where ``mask`` (J,) is True (the legs)."""
+        m = np.asarray(mask, dtype=np.float32)
+        if m.shape != tuple(self.smoothed.shape):
+            raise ValueError(f"smoothing mask must have shape {tuple(self.smoothed.shape)}, got {m.shape}")
+        with torch.no_grad():
+            self.smoothed.copy_(torch.from_numpy(m.copy()))
 
     def set_base_pose(self, base: np.ndarray) -> None:
         """Set the pose (J,) the gate closes onto (clipped to the limits)."""
@@ -179,6 +205,8 @@ class Generator(nn.Module):
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
         if prefix + "support" not in state_dict:  # saved before the support map existed: the identity
             state_dict[prefix + "support"] = torch.eye(self.joints, dtype=self.support.dtype, device=self.support.device)
+        if prefix + "smoothed" not in state_dict:  # saved before the leg filter existed: nothing smoothed
+            state_dict[prefix + "smoothed"] = torch.zeros_like(self.smoothed)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def spec(self) -> dict[str, Any]:
@@ -193,6 +221,30 @@ class Generator(nn.Module):
         g.load_state_dict(state)
         g.eval()
         return g
+
+
+def gaussian_kernel(sigma_frames: float) -> np.ndarray:
+    """A normalised Gaussian (2h + 1,) with h = ceil(3 sigma); ``[1.0]`` for sigma <= 0.
+
+    Its gain is 1/sqrt(2) at 0.1325 / sigma_s Hz (sigma in seconds): 1.3 Hz for 10 frames at 100 fps.
+    """
+    if sigma_frames <= 0:
+        return np.ones(1)
+    half = int(np.ceil(3.0 * sigma_frames))
+    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_frames) ** 2)
+    return k / k.sum()
+
+
+def smooth_columns(values: np.ndarray, columns: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """``values`` (T, J) with ``columns`` (J,) bool low-passed as :meth:`Generator.compose` does."""
+    kernel = gaussian_kernel(sigma_frames)
+    half = kernel.size // 2
+    out = np.array(values, dtype=np.float64)
+    if half == 0:
+        return out
+    for j in np.flatnonzero(columns):
+        out[:, j] = np.convolve(np.pad(out[:, j], half, mode="edge"), kernel, mode="valid")
+    return out
 
 
 def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 3000) -> np.ndarray:

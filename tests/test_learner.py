@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from choreo.cli.main import main as cli_main
 from choreo.discriminator import Discriminator, DiscriminatorConfig
 from choreo.errors import CheckpointError, ChoreoError
-from choreo.generator import Generator, GeneratorConfig, generate, generate_angles
+from choreo.generator import Generator, GeneratorConfig, generate, generate_angles, smooth_columns
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
 from choreo.training import metrics
@@ -102,15 +102,39 @@ def test_generator_stays_inside_limits(nao):
 
 
 @settings(max_examples=12, deadline=None)
-@given(frames=st.integers(1, 1500), chunk=st.integers(4, 700), seed=st.integers(0, 2**16))
-def test_generate_in_chunks_equals_one_pass(frames, chunk, seed):
+@given(frames=st.integers(1, 1500), chunk=st.integers(4, 700), seed=st.integers(0, 2**16),
+       smoothing=st.sampled_from([0.0, 6.0]))
+def test_generate_in_chunks_equals_one_pass(frames, chunk, seed, smoothing):
     torch.manual_seed(0)
-    g = Generator(GeneratorConfig(joints=4, channels=8), -np.ones(4), np.ones(4))
+    g = Generator(GeneratorConfig(joints=4, channels=8, leg_smoothing=smoothing), -np.ones(4), np.ones(4))
+    g.set_smoothed_joints(np.array([False, True, True, False]))
     f = np.random.default_rng(seed).normal(size=(frames, 18)).astype(np.float32)
     whole = generate_angles(g, f, chunk_frames=10**7)
     chunked = generate_angles(g, f, chunk_frames=chunk)
     assert chunked.shape == (frames, 4)
     np.testing.assert_allclose(chunked, whole, atol=1e-5)
+
+
+def test_leg_smoothing_low_passes_only_the_smoothed_joints():
+    J, T = 5, 800
+    mask = np.array([False, True, True, False, False])
+    g = Generator(GeneratorConfig(joints=J, channels=8, leg_smoothing=10.0), -3 * np.ones(J), 3 * np.ones(J),
+                  base_pose=np.zeros(J))
+    plain = Generator(GeneratorConfig(joints=J, channels=8), -3 * np.ones(J), 3 * np.ones(J), base_pose=np.zeros(J))
+    g.set_smoothed_joints(mask)
+    rng = np.random.default_rng(0)
+    pose = torch.from_numpy(rng.normal(0, 0.3, (1, T, J)).astype(np.float32)) + 0.5  # noise on an offset
+    with torch.no_grad():
+        out, raw = g.compose(pose, None)[0].numpy(), plain.compose(pose, None)[0].numpy()
+    np.testing.assert_array_equal(out[:, ~mask], raw[:, ~mask])  # the other joints untouched
+    assert np.all(out[:, mask].std(axis=0) < 0.25 * raw[:, mask].std(axis=0))  # white noise: 0.17 in theory
+    np.testing.assert_allclose(out[:, mask].mean(axis=0), raw[:, mask].mean(axis=0), atol=0.02)  # the offset kept
+    # the numpy twin used for the base-pose check filters the same way
+    np.testing.assert_allclose(smooth_columns(raw, mask, 10.0), out, atol=1e-5)
+    # a generator saved before the filter existed loads with nothing smoothed
+    state = {k: v for k, v in g.state_dict().items() if k != "smoothed"}
+    old = Generator.from_state(g.spec()["config"], state)
+    assert not bool(old.smoothed.any())
 
 
 def test_generate_long_song_and_bad_features():
@@ -369,6 +393,7 @@ def test_pretraining_lr_decays_on_a_half_cosine():
     older = TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items()
                                    if k not in ("gate_yields_when_falling", "fall_rollback")})
     assert not older.gate_yields_when_falling and not older.fall_rollback  # and resumes as it was trained
+    assert TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "leg_smoothing_s"}).leg_smoothing_s == 0
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
 
 

@@ -37,7 +37,7 @@ import torch
 
 from choreo.discriminator import Discriminator, DiscriminatorConfig
 from choreo.errors import CheckpointError, ChoreoError
-from choreo.generator import Generator, GeneratorConfig
+from choreo.generator import Generator, GeneratorConfig, smooth_columns
 from choreo.robot.model import Robot
 from choreo.simulation import Simulator
 from choreo.support import flatten_feet, leg_mask, support_projector
@@ -76,8 +76,9 @@ class TrainConfig:
     rollback_stability_decay: float = 0.9  # each stable epoch multiplies it by this (down to 1)
     pose_stability_weight: float = 0.0
     base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
-    base_margin: float = 0.35  # the base must stand with this share of the human leg motion on top
+    base_margin: float = 0.5  # the base must stand with this share of the human leg motion on top
     double_support: bool = True  # G's leg motion keeps both soles planted, to first order (choreo.support)
+    leg_smoothing_s: float = 0.1  # Gaussian sigma (s) on G's leg motion: -3 dB at 1.3 Hz; 0: none
     d_lr: float = 2e-3
     window_s: float = 4.0
     ramp_s: float = 1.0
@@ -105,7 +106,8 @@ class TrainConfig:
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in fields(cls)}
         # saved before these existed: a constant pre-training rate, no gate yield, no rollback
-        d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False, **d}
+        d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False,
+             "leg_smoothing_s": 0.0, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def pretrain_lr_at(self, epoch: int) -> float:
@@ -224,8 +226,10 @@ class Trainer:
         J = robot.dof
         self.stand = robot.stand_pose.astype(np.float64)
         mean, std = feature_normalisation(dances)
-        self.G = Generator(GeneratorConfig(joints=J, channels=cfg.channels), robot.lower, robot.upper,
-                           mean, std, init_pose=self.stand, base_pose=self.stand).to(self.device)
+        self.legs = leg_mask(robot)
+        self.G = Generator(GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames),
+                           robot.lower, robot.upper, mean, std, init_pose=self.stand, base_pose=self.stand).to(self.device)
+        self.G.set_smoothed_joints(self.legs if self.leg_smoothing_frames > 0 else np.zeros(J, dtype=bool))
         self.D = Discriminator(DiscriminatorConfig(joints=J, hidden=cfg.d_hidden), robot.lower, robot.upper,
                                robot.velocity_limit).to(self.device)
         gate = self._gate_parameters()
@@ -243,7 +247,6 @@ class Trainer:
         self.features = [torch.from_numpy(d.features).to(self.device)[None] for d in dances]
         self.targets = [torch.from_numpy(d.angles.astype(np.float32)).to(self.device) for d in dances]
         self.stand_t = torch.from_numpy(self.stand.astype(np.float32)).to(self.device)
-        self.legs = leg_mask(robot)
         self.history: list[dict[str, Any]] = []
         self.pretrain_done = 0
         self.adversarial_done = 0
@@ -274,6 +277,11 @@ class Trainer:
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
         self.saved_epochs = self.done_epochs
 
+    @property
+    def leg_smoothing_frames(self) -> float:
+        """The leg filter's Gaussian sigma in frames (0: none)."""
+        return self.config.leg_smoothing_s * FPS
+
     def _gate_parameters(self) -> list[torch.nn.Parameter]:
         """The amplitude gate's weight and bias (empty without a gate)."""
         return [] if self.G.gate_head is None else [self.G.gate_head.weight, self.G.gate_head.bias]
@@ -284,8 +292,8 @@ class Trainer:
 
         ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
         every training dance with its legs at that pose plus ``base_margin`` of the human leg
-        motion (through the support map, when ``double_support``; the rest of the body dancing
-        p^H); 0 (the stand pose) if none does. A base nearer the human posture lowers the MSE
+        motion (low-passed as G's is, then through the support map, when ``double_support``; the
+        rest of the body dancing p^H); 0 (the stand pose) if none does. A base nearer the human posture lowers the MSE
         floor; a margin leaves the gate room to open (docs/training.md, *The training loop*).
         """
         median = np.median(np.concatenate([d.angles for d in self.dances], axis=0), axis=0)
@@ -297,9 +305,11 @@ class Trainer:
             if self.config.double_support:
                 base = flatten_feet(self.robot, base)
                 support = support_projector(self.robot, base) if margin > 0 else support
+            legs = [smooth_columns(margin * (d.angles - base), self.legs, self.leg_smoothing_frames) @ support.T
+                    for d in self.dances]
             trajs = [Trajectory.from_fps(names, np.where(
-                self.legs, np.clip(base + margin * (d.angles - base) @ support.T, self.robot.lower, self.robot.upper),
-                d.angles)) for d in self.dances]
+                self.legs, np.clip(base + leg, self.robot.lower, self.robot.upper), d.angles))
+                for d, leg in zip(self.dances, legs)]
             if all(not r.fell for r in self.simulator.play_many(trajs)):
                 return float(s), base
         return 0.0, self.stand.copy()
