@@ -393,7 +393,8 @@ def test_pretraining_lr_decays_on_a_half_cosine():
     older = TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items()
                                    if k not in ("gate_yields_when_falling", "fall_rollback")})
     assert not older.gate_yields_when_falling and not older.fall_rollback  # and resumes as it was trained
-    assert TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "leg_smoothing_s"}).leg_smoothing_s == 0
+    unfiltered = TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "leg_smoothing_s"})
+    assert unfiltered.leg_smoothing_s == 0
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
 
 

@@ -105,7 +105,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in fields(cls)}
-        # saved before these existed: a constant pre-training rate, no gate yield, no rollback
+        # saved before these existed: a constant pre-training rate, no gate yield, no rollback, no leg filter
         d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False,
              "leg_smoothing_s": 0.0, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
@@ -227,8 +227,9 @@ class Trainer:
         self.stand = robot.stand_pose.astype(np.float64)
         mean, std = feature_normalisation(dances)
         self.legs = leg_mask(robot)
-        self.G = Generator(GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames),
-                           robot.lower, robot.upper, mean, std, init_pose=self.stand, base_pose=self.stand).to(self.device)
+        g_config = GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames)
+        self.G = Generator(g_config, robot.lower, robot.upper, mean, std, init_pose=self.stand,
+                           base_pose=self.stand).to(self.device)
         self.G.set_smoothed_joints(self.legs if self.leg_smoothing_frames > 0 else np.zeros(J, dtype=bool))
         self.D = Discriminator(DiscriminatorConfig(joints=J, hidden=cfg.d_hidden), robot.lower, robot.upper,
                                robot.velocity_limit).to(self.device)
@@ -293,8 +294,9 @@ class Trainer:
         ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
         every training dance with its legs at that pose plus ``base_margin`` of the human leg
         motion (low-passed as G's is, then through the support map, when ``double_support``; the
-        rest of the body dancing p^H); 0 (the stand pose) if none does. A base nearer the human posture lowers the MSE
-        floor; a margin leaves the gate room to open (docs/training.md, *The training loop*).
+        rest of the body dancing p^H); 0 (the stand pose) if none does. A base nearer the human
+        posture lowers the MSE floor; a margin leaves the gate room to open (docs/training.md,
+        *The training loop*).
         """
         median = np.median(np.concatenate([d.angles for d in self.dances], axis=0), axis=0)
         names = self.robot.joint_names
