@@ -165,19 +165,21 @@ class Generator(nn.Module):
         (:meth:`set_support`; identity by default) keeps the part the robot can do on two planted
         feet; the result is clipped to the joint limits."""
         deviation = pose - self.base_pose if gate is None else gate * (pose - self.base_pose)
-        deviation = self._smooth(deviation)
+        deviation = self.smooth(deviation)
         out = self.base_pose + deviation @ self.support.T
         return torch.minimum(torch.maximum(out, self.lower), self.upper)
 
-    def _smooth(self, deviation: torch.Tensor) -> torch.Tensor:
-        """(B, T, J) -> (B, T, J): the Gaussian low-pass on the smoothed joints, the ends held."""
+    def smooth(self, deviation: torch.Tensor) -> torch.Tensor:
+        """(B, T, J) -> (B, T, J), in ``deviation``'s dtype: the Gaussian low-pass on the smoothed
+        joints (:meth:`set_smoothed_joints`), the ends held; the other joints unchanged."""
         half = self.smoothing_kernel.numel() // 2
         if half == 0 or not bool(self.smoothed.any()):
             return deviation
         B, T, J = deviation.shape
+        kernel = self.smoothing_kernel.to(deviation.dtype).view(1, 1, -1)
         x = F.pad(deviation.transpose(1, 2).reshape(B * J, 1, T), (half, half), mode="replicate")
-        low = F.conv1d(x, self.smoothing_kernel.view(1, 1, -1)).view(B, J, T).transpose(1, 2)
-        return deviation + self.smoothed * (low - deviation)
+        low = F.conv1d(x, kernel).view(B, J, T).transpose(1, 2)
+        return deviation + self.smoothed.to(deviation.dtype) * (low - deviation)
 
     def set_smoothed_joints(self, mask: np.ndarray) -> None:
         """Low-pass the deviation of the joints where ``mask`` (J,) is True (the legs)."""
@@ -233,18 +235,6 @@ def gaussian_kernel(sigma_frames: float) -> np.ndarray:
     half = int(np.ceil(3.0 * sigma_frames))
     k = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_frames) ** 2)
     return k / k.sum()
-
-
-def smooth_columns(values: np.ndarray, columns: np.ndarray, sigma_frames: float) -> np.ndarray:
-    """``values`` (T, J) with ``columns`` (J,) bool low-passed as :meth:`Generator.compose` does."""
-    kernel = gaussian_kernel(sigma_frames)
-    half = kernel.size // 2
-    out = np.array(values, dtype=np.float64)
-    if half == 0:
-        return out
-    for j in np.flatnonzero(columns):
-        out[:, j] = np.convolve(np.pad(out[:, j], half, mode="edge"), kernel, mode="valid")
-    return out
 
 
 def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 3000) -> np.ndarray:

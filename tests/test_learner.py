@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from choreo.cli.main import main as cli_main
 from choreo.discriminator import Discriminator, DiscriminatorConfig
 from choreo.errors import CheckpointError, ChoreoError
-from choreo.generator import Generator, GeneratorConfig, generate, generate_angles, smooth_columns
+from choreo.generator import Generator, GeneratorConfig, gaussian_kernel, generate, generate_angles
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
 from choreo.training import metrics
@@ -129,8 +129,14 @@ def test_leg_smoothing_low_passes_only_the_smoothed_joints():
     np.testing.assert_array_equal(out[:, ~mask], raw[:, ~mask])  # the other joints untouched
     assert np.all(out[:, mask].std(axis=0) < 0.25 * raw[:, mask].std(axis=0))  # white noise: 0.17 in theory
     np.testing.assert_allclose(out[:, mask].mean(axis=0), raw[:, mask].mean(axis=0), atol=0.02)  # the offset kept
-    # the numpy twin used for the base-pose check filters the same way
-    np.testing.assert_allclose(smooth_columns(raw, mask, 10.0), out, atol=1e-5)
+    # the filter is a Gaussian convolution with the ends held, in float64 too (the base-pose check)
+    kernel, half = gaussian_kernel(10.0), gaussian_kernel(10.0).size // 2
+    reference = raw.astype(np.float64)
+    for j in np.flatnonzero(mask):
+        reference[:, j] = np.convolve(np.pad(reference[:, j], half, mode="edge"), kernel, mode="valid")
+    np.testing.assert_allclose(out, reference, atol=1e-5)
+    deviation = torch.from_numpy(raw.astype(np.float64))[None]
+    np.testing.assert_allclose(g.smooth(deviation)[0].numpy(), reference, atol=1e-12)
     # a generator saved before the filter existed loads with nothing smoothed
     state = {k: v for k, v in g.state_dict().items() if k != "smoothed"}
     old = Generator.from_state(g.spec()["config"], state)

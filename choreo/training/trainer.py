@@ -37,7 +37,7 @@ import torch
 
 from choreo.discriminator import Discriminator, DiscriminatorConfig
 from choreo.errors import CheckpointError, ChoreoError
-from choreo.generator import Generator, GeneratorConfig, smooth_columns
+from choreo.generator import Generator, GeneratorConfig
 from choreo.robot.model import Robot
 from choreo.simulation import Simulator
 from choreo.support import flatten_feet, leg_mask, support_projector
@@ -230,7 +230,7 @@ class Trainer:
         g_config = GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames)
         self.G = Generator(g_config, robot.lower, robot.upper, mean, std, init_pose=self.stand,
                            base_pose=self.stand).to(self.device)
-        self.G.set_smoothed_joints(self.legs if self.leg_smoothing_frames > 0 else np.zeros(J, dtype=bool))
+        self.G.set_smoothed_joints(self.legs)  # a no-op filter when leg_smoothing_s is 0
         self.D = Discriminator(DiscriminatorConfig(joints=J, hidden=cfg.d_hidden), robot.lower, robot.upper,
                                robot.velocity_limit).to(self.device)
         gate = self._gate_parameters()
@@ -283,6 +283,12 @@ class Trainer:
         """The leg filter's Gaussian sigma in frames (0: none)."""
         return self.config.leg_smoothing_s * FPS
 
+    def _smoothed(self, deviation: np.ndarray) -> np.ndarray:
+        """(T, J) float64 low-passed by G's own leg filter (for checks made outside G)."""
+        with torch.no_grad():
+            x = torch.from_numpy(np.asarray(deviation, dtype=np.float64)).to(self.G.smoothed.device)[None]
+            return self.G.smooth(x)[0].cpu().numpy()
+
     def _gate_parameters(self) -> list[torch.nn.Parameter]:
         """The amplitude gate's weight and bias (empty without a gate)."""
         return [] if self.G.gate_head is None else [self.G.gate_head.weight, self.G.gate_head.bias]
@@ -307,8 +313,7 @@ class Trainer:
             if self.config.double_support:
                 base = flatten_feet(self.robot, base)
                 support = support_projector(self.robot, base) if margin > 0 else support
-            legs = [smooth_columns(margin * (d.angles - base), self.legs, self.leg_smoothing_frames) @ support.T
-                    for d in self.dances]
+            legs = [self._smoothed(margin * (d.angles - base)) @ support.T for d in self.dances]
             trajs = [Trajectory.from_fps(names, np.where(
                 self.legs, np.clip(base + leg, self.robot.lower, self.robot.upper), d.angles))
                 for d, leg in zip(self.dances, legs)]
