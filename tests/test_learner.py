@@ -245,6 +245,25 @@ def test_tiny_training_losses_move_the_right_way(trained, nao, clip):
     assert (out / "training.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def _without_clock(record: dict) -> dict:
+    return {k: v for k, v in record.items() if k not in ("elapsed_s", "timing")}
+
+
+@pytest.mark.slow
+def test_the_same_seed_gives_the_same_metrics(trained, nao, clip, tmp_path):
+    """A second training with the same seed, its MuJoCo batches on 2 threads instead of 1, repeats
+    every logged figure and every weight of the first; another seed does not."""
+    _, first, _ = trained
+    again = Trainer(nao, [clip], tmp_path / "again", _tiny_config(threads=2))
+    again.run()
+    assert [_without_clock(h) for h in again.history] == [_without_clock(h) for h in first.history]
+    for (k, v), w in zip(first.G.state_dict().items(), again.G.state_dict().values()):
+        assert torch.equal(v, w), k
+    other = Trainer(nao, [clip], tmp_path / "other", _tiny_config(seed=4, pretrain_epochs=3, epochs=0))
+    other.run()
+    assert [h["mse"] for h in other.history] != [h["mse"] for h in first.history[:3]]
+
+
 @pytest.mark.slow
 def test_checkpoint_round_trip(trained, nao, clip):
     out, trainer, summary = trained
