@@ -452,6 +452,40 @@ def test_summary_is_printed(home, imported, capsys):
     assert "head.STL" in text
 
 
+@pytest.mark.slow
+def test_an_imported_robot_trains_and_evaluates(home, imported, tmp_path, capsys):
+    """The OP3, imported from its MJCF, goes through ``prepare``, ``train`` and ``evaluate`` like a
+    built-in robot: a checkpoint for it, Table II for its dance, and G's dance inside its limits."""
+    from choreo.generator import generate
+    from choreo.training.checkpoint import load_model
+    from choreo.training.data import load_many
+
+    sequence = shared_dir() / "reference" / "dance" / "tang2018" / "DANCE_C_2"
+    prepared, ckpt = tmp_path / "prepared", tmp_path / "ckpt"
+    assert main(["prepare", str(sequence), "--robot", "op3", "--out", str(prepared)]) == 0
+    capsys.readouterr()
+    assert main(["train", "--robot", "op3", "--data", str(prepared), "--out", str(ckpt), "--pretrain-epochs", "3",
+                 "--epochs", "1", "--threads", "2", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["robot"] == "op3" and summary["pretrain_epochs"] == 3 and summary["adversarial_epochs"] == 1
+    robot = load_robot("op3")
+    model = load_model(ckpt, robot)
+    assert model.robot == "op3" and model.joint_names == robot.joint_names
+    dance = load_many([prepared], robot)[0]
+    angles = generate(ckpt / "model.pt", dance.features)
+    assert angles.shape == (dance.frames, robot.dof)
+    assert np.all(angles >= robot.lower - 1e-6) and np.all(angles <= robot.upper + 1e-6)
+    assert main(["evaluate", "--robot", "op3", str(prepared), "--checkpoint", str(ckpt), "--threads", "2",
+                 "--json"]) == 0
+    table = json.loads(capsys.readouterr().out)
+    assert set(table["methods"]) == {"direct", "g_only", "dancehat"}
+    assert table["methods"]["direct"]["mse"] == 0.0
+    assert table["methods"]["direct"]["completion_ratio"] < 0.5  # the raw human dance topples the OP3 too
+    for method in table["methods"].values():
+        assert 0.0 <= method["completion_ratio"] <= 1.0 and method["mse"] >= 0.0
+    assert [d["name"] for d in table["per_dance"]] == ["DANCE_C_2"]
+
+
 # --- the pieces ------------------------------------------------------------------------------------
 def test_detect_format_and_default_name(tmp_path):
     assert detect_format(OP3) == "mjcf" and detect_format(OP2_BITBOTS) == "urdf"
