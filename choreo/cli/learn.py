@@ -46,6 +46,8 @@ def train_command(
     epochs: int | None = typer.Option(None, "--epochs", min=0, help="Adversarial epochs (default 300)."),
     pretrain_epochs: int | None = typer.Option(None, "--pretrain-epochs", min=0,
                                                help="Epochs of pre-training on L_sim alone (default 800)."),
+    channels: int | None = typer.Option(None, "--channels", min=4,
+                                        help="Width of G's convolutions (default 64; a new training only)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
     force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
     seed: int = typer.Option(0, "--seed", help="Random seed (the same seed gives the same model)."),
@@ -75,6 +77,8 @@ def train_command(
     config = TrainConfig(seed=seed)
     if pretrain_epochs is not None:
         config.pretrain_epochs = pretrain_epochs
+    if channels is not None:
+        config.channels = channels
     trainer = Trainer(bot, dances, folder, config=config, resume=resume, epochs=epochs, threads=threads)
     console.print(f"{bot.name}: {len(dances)} dances, {sum(d.duration_s for d in dances):.1f} s of music; "
                   f"base pose {100 * trainer.base_fraction:.0f} % of the way to the human posture; "
