@@ -376,6 +376,20 @@ def test_a_fall_after_a_stable_epoch_rolls_g_back(nao, clip, tmp_path):
     assert third["mse"] == pytest.approx(first["mse"])  # the same dance as the anchor's
 
 
+def test_g_learning_rates_follow_the_gate_share_and_step_scale(nao, clip, tmp_path):
+    cfg = _tiny_config(pretrain_epochs=1, epochs=0, base_fractions=(0.5,), base_margin=0.0, double_support=False)
+    trainer = Trainer(nao, [clip], tmp_path, cfg)
+    trainer.close()
+    trainer._set_g_learning_rates()
+    assert [g["lr"] for g in trainer.opt_g.param_groups] == pytest.approx([cfg.g_lr, cfg.gate_weight_lr,
+                                                                          cfg.gate_bias_lr])
+    trainer.stable_epochs, trainer.step_scale = 1, 0.5  # after a stable epoch and a rollback
+    trainer._set_g_learning_rates()
+    share = cfg.gate_lr_after_stable * 0.5
+    assert [g["lr"] for g in trainer.opt_g.param_groups] == pytest.approx([cfg.g_lr * 0.5, cfg.gate_weight_lr * share,
+                                                                          cfg.gate_bias_lr * share])
+
+
 # --- resume ---------------------------------------------------------------------------------
 class _Interrupt(Exception):
     pass

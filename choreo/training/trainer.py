@@ -236,11 +236,11 @@ class Trainer:
         gate = self._gate_parameters()
         pose_params = [p for p in self.G.parameters() if all(p is not q for q in gate)]
         self.opt_pre = torch.optim.Adam(pose_params, lr=cfg.pretrain_lr)  # the gate stays open while G imitates
+        self._g_rates = [cfg.g_lr, cfg.gate_weight_lr, cfg.gate_bias_lr][:1 + len(gate)]  # opt_g's groups in order
         groups = [{"params": pose_params, "lr": cfg.g_lr}]
         if gate:
             betas = (cfg.gate_momentum, 0.999)  # less momentum: the gate settles at the fall boundary
-            groups += [{"params": [gate[0]], "lr": cfg.gate_weight_lr, "betas": betas},
-                       {"params": [gate[1]], "lr": cfg.gate_bias_lr, "betas": betas}]
+            groups += [{"params": [p], "lr": rate, "betas": betas} for p, rate in zip(gate, self._g_rates[1:])]
 
         self.opt_g = torch.optim.Adam(groups)
         self.opt_d = torch.optim.Adam(self.D.parameters(), lr=cfg.d_lr)
@@ -562,11 +562,9 @@ class Trainer:
     def _set_g_learning_rates(self) -> None:
         """G's Adam rates: the configured ones (the gate's at ``gate_lr_after_stable`` once an epoch
         has been stable: it then moves more slowly along the boundary), times the step scale."""
-        cfg = self.config
-        gate_share = cfg.gate_lr_after_stable if self.stable_epochs > 0 else 1.0
-        rates = [cfg.g_lr, cfg.gate_weight_lr * gate_share, cfg.gate_bias_lr * gate_share]
-        for group, rate in zip(self.opt_g.param_groups, rates):
-            group["lr"] = rate * self.step_scale
+        gate_share = self.config.gate_lr_after_stable if self.stable_epochs > 0 else 1.0
+        for k, (group, rate) in enumerate(zip(self.opt_g.param_groups, self._g_rates)):
+            group["lr"] = rate * (gate_share if k > 0 else 1.0) * self.step_scale
 
     def _window_accuracy(self, slots: np.ndarray) -> float:
         """Per-frame accuracy of D (threshold 0.5) on buffer slots."""
