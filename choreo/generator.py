@@ -41,6 +41,8 @@ class GeneratorConfig:
     kernel: int = 3
     amplitude_gate: bool = True
     leg_smoothing: float = 0.0  # Gaussian sigma (frames at 100 fps) on the legs' deviation; 0: none
+    fade_in: float = 0.0  # frames (100 fps) over which the legs' deviation rises from 0 at the song's start; 0: none
+    filter_after_clip: bool = False  # low-pass the legs after the clip (True since 2026-12-13), else before S
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -96,7 +98,7 @@ class Generator(nn.Module):
         base = (lower + upper) / 2 if base_pose is None else np.clip(np.asarray(base_pose, np.float32), lower, upper)
         self.register_buffer("base_pose", torch.from_numpy(base.astype(np.float32).copy()))
         self.register_buffer("support", torch.eye(J))  # (J, J) map of deviations from the base pose
-        self.register_buffer("smoothed", torch.zeros(J))  # (J,) 1 on the joints whose deviation is smoothed
+        self.register_buffer("smoothed", torch.zeros(J))  # (J,) 1 on the legs: low-passed and faded in
         kernel = gaussian_kernel(config.leg_smoothing)
         self.register_buffer("smoothing_kernel", torch.from_numpy(kernel.astype(np.float32)), persistent=False)
         self.patchify = nn.Conv1d(config.feature_dim, C, config.stride, stride=config.stride)
@@ -130,14 +132,15 @@ class Generator(nn.Module):
         smoothing = -(-(self.smoothing_kernel.numel() // 2) // c.stride)  # the leg filter's half-width, in strides
         return (internal + smoothing) * c.stride
 
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
+    def forward(self, features: torch.Tensor, start_frame: int = 0) -> torch.Tensor:
         """Angles (B, T, J) rad for raw features (B, T, F) at 100 fps.
 
         Frame ``t`` is computed from patches aligned to multiples of ``stride`` from the start of
-        ``features``; crop inputs at such multiples to reproduce a longer pass exactly.
+        ``features``; crop inputs at such multiples to reproduce a longer pass exactly, passing the
+        crop's first frame in the song as ``start_frame`` (the leg fade-in counts from the song's start).
         """
         pose, gate = self.parts(features)
-        return self.compose(pose, gate)
+        return self.compose(pose, gate, start_frame)
 
     def parts(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The decoder's pose (B, T, J) in the joint limits and amplitude gate (B, T, J) in (0, 1) (or None)."""
@@ -158,20 +161,37 @@ class Generator(nn.Module):
         gate = torch.sigmoid(up(self.gate_head(h))) if self.gate_head is not None else None
         return pose, gate
 
-    def compose(self, pose: torch.Tensor, gate: torch.Tensor | None) -> torch.Tensor:
-        """``clip(base + S smooth(gate * (pose - base)))``: the gate scales the pose's deviation from
-        the base pose, ``smooth`` low-passes it on the joints of :meth:`set_smoothed_joints` (a
-        Gaussian of ``config.leg_smoothing`` frames; none by default), and the support map ``S``
-        (:meth:`set_support`; identity by default) keeps the part the robot can do on two planted
-        feet; the result is clipped to the joint limits."""
+    def compose(self, pose: torch.Tensor, gate: torch.Tensor | None, start_frame: int = 0) -> torch.Tensor:
+        """``clip(base + S smooth(fade * gate * (pose - base)))``: the gate scales the pose's
+        deviation from the base pose; on the legs (the joints of :meth:`set_smoothed_joints`) the
+        fade rises on a smooth step from 0 at the song's first frame to 1 after ``config.fade_in``
+        frames (frame ``t`` of ``pose`` is frame ``start_frame + t`` of the song; none by default)
+        and ``smooth`` low-passes the deviation (a Gaussian of ``config.leg_smoothing`` frames;
+        none by default); the support map ``S`` (:meth:`set_support`; identity by default) keeps
+        the part the robot can do on two planted feet; the result is clipped to the joint limits.
+
+        With ``config.filter_after_clip`` the low-pass comes last,
+        ``smooth(clip(base + S (fade * gate * (pose - base))))``, which keeps the legs inside the
+        limits and removes the kinks a clip makes."""
         deviation = pose - self.base_pose if gate is None else gate * (pose - self.base_pose)
-        deviation = self.smooth(deviation)
-        out = self.base_pose + deviation @ self.support.T
-        return torch.minimum(torch.maximum(out, self.lower), self.upper)
+        if self.config.fade_in > 0:
+            deviation = deviation * self.fade_factors(start_frame, pose.shape[1], deviation.dtype)
+        if not self.config.filter_after_clip:
+            deviation = self.smooth(deviation)
+        out = torch.minimum(torch.maximum(self.base_pose + deviation @ self.support.T, self.lower), self.upper)
+        return self.smooth(out) if self.config.filter_after_clip else out
+
+    def fade_factors(self, start_frame: int, frames: int, dtype: torch.dtype) -> torch.Tensor:
+        """(1, T, J) factors on the deviation: the legs' smooth-step fade-in, 1 elsewhere."""
+        t = torch.arange(start_frame, start_frame + frames, device=self.base_pose.device, dtype=dtype)
+        x = torch.clamp(t / self.config.fade_in, 0.0, 1.0)[:, None]
+        legs = self.smoothed.to(dtype)
+        return (1.0 + legs * (x * x * (3.0 - 2.0 * x) - 1.0))[None]
 
     def smooth(self, deviation: torch.Tensor) -> torch.Tensor:
         """(B, T, J) -> (B, T, J), in ``deviation``'s dtype: the Gaussian low-pass on the smoothed
-        joints (:meth:`set_smoothed_joints`), the ends held; the other joints unchanged."""
+        joints (:meth:`set_smoothed_joints`), the ends held; the other joints unchanged. Linear and
+        shift-invariant, so it gives the same on angles as on their deviation from a fixed pose."""
         half = self.smoothing_kernel.numel() // 2
         if half == 0 or not bool(self.smoothed.any()):
             return deviation
@@ -182,7 +202,7 @@ class Generator(nn.Module):
         return deviation + self.smoothed.to(deviation.dtype) * (low - deviation)
 
     def set_smoothed_joints(self, mask: np.ndarray) -> None:
-        """Low-pass the deviation of the joints where ``mask`` (J,) is True (the legs)."""
+        """Low-pass (and fade in) the joints where ``mask`` (J,) is True (the legs)."""
         m = np.asarray(mask, dtype=np.float32)
         if m.shape != tuple(self.smoothed.shape):
             raise ValueError(f"smoothing mask must have shape {tuple(self.smoothed.shape)}, got {m.shape}")
@@ -268,7 +288,7 @@ def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 
                 lo = max(0, start - ctx)  # a multiple of s, since start and ctx are
                 hi = min(T, stop + ctx)
                 x = torch.from_numpy(features[lo:hi]).to(device)[None]
-                y = model(x)[0, start - lo:stop - lo]
+                y = model(x, start_frame=lo)[0, start - lo:stop - lo]
                 out[start:stop] = y.double().cpu().numpy()
     finally:
         model.train(was_training)

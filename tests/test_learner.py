@@ -103,10 +103,11 @@ def test_generator_stays_inside_limits(nao):
 
 @settings(max_examples=12, deadline=None)
 @given(frames=st.integers(1, 1500), chunk=st.integers(4, 700), seed=st.integers(0, 2**16),
-       smoothing=st.sampled_from([0.0, 6.0]))
-def test_generate_in_chunks_equals_one_pass(frames, chunk, seed, smoothing):
+       smoothing=st.sampled_from([0.0, 6.0]), fade_in=st.sampled_from([0.0, 150.0]), after_clip=st.booleans())
+def test_generate_in_chunks_equals_one_pass(frames, chunk, seed, smoothing, fade_in, after_clip):
     torch.manual_seed(0)
-    g = Generator(GeneratorConfig(joints=4, channels=8, leg_smoothing=smoothing), -np.ones(4), np.ones(4))
+    config = GeneratorConfig(joints=4, channels=8, leg_smoothing=smoothing, fade_in=fade_in, filter_after_clip=after_clip)
+    g = Generator(config, -np.ones(4), np.ones(4))
     g.set_smoothed_joints(np.array([False, True, True, False]))
     f = np.random.default_rng(seed).normal(size=(frames, 18)).astype(np.float32)
     whole = generate_angles(g, f, chunk_frames=10**7)
@@ -141,6 +142,50 @@ def test_leg_smoothing_low_passes_only_the_smoothed_joints():
     state = {k: v for k, v in g.state_dict().items() if k != "smoothed"}
     old = Generator.from_state(g.spec()["config"], state)
     assert not bool(old.smoothed.any())
+
+
+def test_leg_filter_after_the_clip_stays_inside_the_limits_without_kinks():
+    J, T = 3, 600
+    legs = np.array([False, True, True])
+    t = np.arange(T) / 100.0
+    pose = torch.from_numpy(np.stack([np.zeros(T), 1.5 * np.sin(2 * np.pi * t), 1.2 * np.cos(np.pi * t)], 1)
+                            .astype(np.float32))[None]  # the legs swing past their +-1 rad limits
+    outs = {}
+    for after in (False, True):
+        g = Generator(GeneratorConfig(joints=J, channels=8, leg_smoothing=10.0, filter_after_clip=after),
+                      -np.ones(J), np.ones(J), base_pose=np.zeros(J))
+        g.set_smoothed_joints(legs)
+        with torch.no_grad():
+            outs[after] = g.compose(pose, None)[0].double().numpy()
+    for out in outs.values():
+        assert np.all(np.abs(out) <= 1.0 + 1e-6)
+    kink = {after: np.abs(np.diff(out[:, legs], 2, axis=0)).max() * 1e4 for after, out in outs.items()}  # rad/s^2
+    assert kink[True] < 0.25 * kink[False]  # the clip's corners are filtered away
+
+
+def test_fade_in_starts_the_legs_at_the_base_pose():
+    J, T, fade = 5, 600, 200.0
+    legs = np.array([False, True, True, False, True])
+    base = np.array([0.1, -0.2, 0.3, 0.0, 0.05])
+    torch.manual_seed(0)
+    g = Generator(GeneratorConfig(joints=J, channels=8, fade_in=fade), -np.ones(J), np.ones(J), base_pose=base)
+    plain = Generator(GeneratorConfig(joints=J, channels=8), -np.ones(J), np.ones(J), base_pose=base)
+    plain.load_state_dict(g.state_dict())
+    g.set_smoothed_joints(legs)
+    plain.set_smoothed_joints(legs)
+    f = torch.from_numpy(np.random.default_rng(1).normal(size=(1, T, 18)).astype(np.float32))
+    with torch.no_grad():
+        out, raw = g(f)[0].numpy(), plain(f)[0].numpy()
+        later = g(f, start_frame=int(fade))[0].numpy()  # a crop that starts after the fade
+    np.testing.assert_allclose(out[0, legs], base[legs], atol=1e-6)  # the song starts on the base legs
+    np.testing.assert_array_equal(out[:, ~legs], raw[:, ~legs])  # the rest of the body dances at once
+    np.testing.assert_allclose(out[int(fade):], raw[int(fade):], atol=1e-6)  # full motion after the fade
+    np.testing.assert_allclose(later, raw, atol=1e-6)
+    share = (out[:, legs] - base[legs]) / (raw[:, legs] - base[legs])
+    ok = np.abs(raw[:, legs] - base[legs]) > 1e-3
+    x = np.arange(T)[:, None] / fade
+    expected = np.where(x < 1, x * x * (3 - 2 * x), 1.0) * np.ones((1, legs.sum()))
+    np.testing.assert_allclose(share[ok], expected[ok], atol=1e-3)  # a smooth step from 0 to 1
 
 
 def test_generate_long_song_and_bad_features():
@@ -434,6 +479,11 @@ def test_pretraining_lr_decays_on_a_half_cosine():
     assert not older.gate_yields_when_falling and not older.fall_rollback  # and resumes as it was trained
     unfiltered = TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "leg_smoothing_s"})
     assert unfiltered.leg_smoothing_s == 0
+    faded = TrainConfig(fade_in_s=2.0, leg_filter_after_clip=True)
+    assert TrainConfig.from_dict(faded.to_dict()) == faded
+    unfaded = TrainConfig.from_dict({k: v for k, v in faded.to_dict().items()
+                                     if k not in ("fade_in_s", "leg_filter_after_clip")})
+    assert unfaded.fade_in_s == 0 and not unfaded.leg_filter_after_clip  # states saved before these existed
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
 
 

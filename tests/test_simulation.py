@@ -62,3 +62,42 @@ def test_joint_mismatch_is_an_error(tiny_robot):
 
     with pytest.raises(TrajectoryError, match="do not match"):
         simulate(tiny_robot, Trajectory.from_fps(("neck", "l_hip"), np.zeros((10, 2))))
+
+
+# A statically balanced deep bow (legs solved by Gauss-Newton for a 55 deg torso pitch with both
+# soles flat and the centre of mass where it is in the stand pose; the arms stay in the stand pose).
+DEEP_BOWS = {
+    "nao": {"LHipPitch": -1.53, "LKneePitch": 0.30, "LAnklePitch": 0.27,
+            "RHipPitch": -1.53, "RKneePitch": 0.30, "RAnklePitch": 0.27},
+    "op2": {"r_hip_pitch": -1.46, "r_knee": 0.44, "r_ank_pitch": -0.06,
+            "l_hip_pitch": 1.46, "l_knee": -0.44, "l_ank_pitch": 0.06},
+}
+
+
+@pytest.mark.parametrize("name", sorted(DEEP_BOWS))
+def test_a_slow_deep_bow_on_flat_soles_is_not_a_fall(name):
+    import mujoco
+
+    from choreo.robot import load_robot
+
+    robot = load_robot(name)
+    stand = robot.stand_pose
+    bow = stand.copy()
+    for joint, angle in DEEP_BOWS[name].items():
+        bow[robot.joint_names.index(joint)] = angle
+    m, d = robot.mj_model, mujoco.MjData(robot.mj_model)
+    foot = m.body(robot.config.left_foot).id
+
+    def torso_tilt_deg(angles):  # the torso's z axis against the floor normal, the left sole flat
+        d.qpos[:] = m.qpos0
+        d.qpos[robot.qpos_index] = robot.ctrl_from_angles(angles)
+        mujoco.mj_kinematics(m, d)
+        floor_up = d.xmat[foot].reshape(3, 3) @ robot.stand_data.xmat[foot].reshape(3, 3).T @ [0, 0, 1]
+        return np.degrees(np.arccos(np.clip(floor_up @ d.xmat[1].reshape(3, 3)[:, 2], -1, 1)))
+
+    assert torso_tilt_deg(bow) > 52  # deeper than the 50 deg the fall check once used
+    t = np.arange(801) / 100.0
+    k = np.clip(np.minimum(t - 0.5, 7.0 - t) / 2.5, 0, 1)  # down in 2.5 s, held 1.5 s, up again
+    k = k * k * (3 - 2 * k)
+    result = simulate(robot, Trajectory.from_fps(robot.joint_names, stand + k[:, None] * (bow - stand)))
+    assert not result.fell, result.fall_reason

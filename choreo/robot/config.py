@@ -35,7 +35,7 @@ Schema (all angles in rad, velocities in rad/s, torques in N*m, lengths in m)::
 
     [fall]
     min_height_ratio = 0.65       # torso height below this fraction of the standing height
-    max_tilt_deg = 50.0           # torso z axis tilted beyond this angle
+    max_tilt_deg = 90.0           # torso z axis tilted beyond this angle (90: past horizontal)
     ignore_contact_bodies = []    # bodies besides the feet allowed to touch the floor
 
     [chains]                      # chain name -> joint names (head, spine, left_arm, ...)
@@ -88,7 +88,7 @@ class FallCriteria:
     """Physical fall thresholds (paper Eq. 1): any one of them means the robot has fallen."""
 
     min_height_ratio: float = 0.65
-    max_tilt_deg: float = 50.0
+    max_tilt_deg: float = 90.0
     ignore_contact_bodies: tuple[str, ...] = ()
 
 
@@ -215,7 +215,7 @@ def parse_config(data: dict[str, Any], root: Path) -> RobotConfig:
         right_foot=str(feet.get("right", "")),
         fall=FallCriteria(
             min_height_ratio=_float(fall.get("min_height_ratio", 0.65), where + ": fall.min_height_ratio"),
-            max_tilt_deg=_float(fall.get("max_tilt_deg", 50.0), where + ": fall.max_tilt_deg"),
+            max_tilt_deg=_float(fall.get("max_tilt_deg", 90.0), where + ": fall.max_tilt_deg"),
             ignore_contact_bodies=tuple(str(b) for b in fall.get("ignore_contact_bodies", [])),
         ),
         chains=chains,

@@ -302,7 +302,7 @@ class RobotImporter:
         data["actuation"] = {"kp": gains.kp, "kv": gains.kv}
         data["stand"] = dict(stand)
         data["feet"] = {"left": plan.left_foot, "right": plan.right_foot}
-        data["fall"] = {"min_height_ratio": 0.65, "max_tilt_deg": 50.0,
+        data["fall"] = {"min_height_ratio": 0.65, "max_tilt_deg": 90.0,
                         "ignore_contact_bodies": list(plan.ignore_contact)}
         data["chains"] = {k: list(v) for k, v in plan.chains.items()}
         data["mapping"] = {k: list(v) for k, v in plan.mapping.items()}

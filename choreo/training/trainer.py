@@ -79,6 +79,8 @@ class TrainConfig:
     base_margin: float = 0.5  # the base must stand with this share of the human leg motion on top
     double_support: bool = True  # G's leg motion keeps both soles planted, to first order (choreo.support)
     leg_smoothing_s: float = 0.1  # Gaussian sigma (s) on G's leg motion: -3 dB at 1.3 Hz; 0: none
+    leg_filter_after_clip: bool = False  # low-pass the legs after the joint-limit clip (else before S)
+    fade_in_s: float = 0.0  # G's leg motion rises from 0 over this long at each song's start; 0: none
     d_lr: float = 2e-3
     window_s: float = 4.0
     ramp_s: float = 1.0
@@ -105,9 +107,10 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in fields(cls)}
-        # saved before these existed: a constant pre-training rate, no gate yield, no rollback, no leg filter
+        # saved before these existed: a constant pre-training rate, no gate yield, no rollback, no leg
+        # filter, no fade-in
         d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False,
-             "leg_smoothing_s": 0.0, **d}
+             "leg_smoothing_s": 0.0, "fade_in_s": 0.0, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def pretrain_lr_at(self, epoch: int) -> float:
@@ -227,7 +230,8 @@ class Trainer:
         self.stand = robot.stand_pose.astype(np.float64)
         mean, std = feature_normalisation(dances)
         self.legs = leg_mask(robot)
-        g_config = GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames)
+        g_config = GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames,
+                                   fade_in=cfg.fade_in_s * FPS, filter_after_clip=cfg.leg_filter_after_clip)
         self.G = Generator(g_config, robot.lower, robot.upper, mean, std, init_pose=self.stand,
                            base_pose=self.stand).to(self.device)
         self.G.set_smoothed_joints(self.legs)  # a no-op filter when leg_smoothing_s is 0
@@ -283,11 +287,19 @@ class Trainer:
         """The leg filter's Gaussian sigma in frames (0: none)."""
         return self.config.leg_smoothing_s * FPS
 
-    def _smoothed(self, deviation: np.ndarray) -> np.ndarray:
-        """(T, J) float64 low-passed by G's own leg filter (for checks made outside G)."""
+    def _legs_as_g_moves(self, base: np.ndarray, support: np.ndarray, deviation: np.ndarray) -> np.ndarray:
+        """Angles (T, J) float64 for a deviation (T, J) from ``base`` treated as G treats its own
+        (:meth:`Generator.compose`, in its order): faded in, low-passed, mapped by ``support``, clipped."""
         with torch.no_grad():
             x = torch.from_numpy(np.asarray(deviation, dtype=np.float64)).to(self.G.smoothed.device)[None]
-            return self.G.smooth(x)[0].cpu().numpy()
+            if self.G.config.fade_in > 0:
+                x = x * self.G.fade_factors(0, x.shape[1], x.dtype)
+            if not self.G.config.filter_after_clip:
+                x = self.G.smooth(x)
+            out = torch.from_numpy(np.clip(base + x[0].cpu().numpy() @ support.T, self.robot.lower, self.robot.upper))
+            if self.G.config.filter_after_clip:
+                out = self.G.smooth(out.to(self.G.smoothed.device)[None])[0].cpu()
+            return out.numpy()
 
     def _gate_parameters(self) -> list[torch.nn.Parameter]:
         """The amplitude gate's weight and bias (empty without a gate)."""
@@ -299,8 +311,8 @@ class Trainer:
 
         ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
         every training dance with its legs at that pose plus ``base_margin`` of the human leg
-        motion (low-passed as G's is, then through the support map, when ``double_support``; the
-        rest of the body dancing p^H); 0 (the stand pose) if none does. A base nearer the human
+        motion (faded in, through the support map when ``double_support``, and low-passed, as G's
+        is; the rest of the body dancing p^H); 0 (the stand pose) if none does. A base nearer the human
         posture lowers the MSE floor; a margin leaves the gate room to open (docs/training.md,
         *The training loop*).
         """
@@ -313,10 +325,9 @@ class Trainer:
             if self.config.double_support:
                 base = flatten_feet(self.robot, base)
                 support = support_projector(self.robot, base) if margin > 0 else support
-            legs = [self._smoothed(margin * (d.angles - base)) @ support.T for d in self.dances]
             trajs = [Trajectory.from_fps(names, np.where(
-                self.legs, np.clip(base + leg, self.robot.lower, self.robot.upper), d.angles))
-                for d, leg in zip(self.dances, legs)]
+                self.legs, self._legs_as_g_moves(base, support, margin * (d.angles - base)), d.angles))
+                for d in self.dances]
             if all(not r.fell for r in self.simulator.play_many(trajs)):
                 return float(s), base
         return 0.0, self.stand.copy()
