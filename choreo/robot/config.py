@@ -214,8 +214,8 @@ def parse_config(data: dict[str, Any], root: Path) -> RobotConfig:
         left_foot=str(feet.get("left", "")),
         right_foot=str(feet.get("right", "")),
         fall=FallCriteria(
-            min_height_ratio=_float(fall.get("min_height_ratio", 0.65), where + ": fall.min_height_ratio"),
-            max_tilt_deg=_float(fall.get("max_tilt_deg", 90.0), where + ": fall.max_tilt_deg"),
+            min_height_ratio=_float(fall.get("min_height_ratio", FallCriteria.min_height_ratio), where + ": fall.min_height_ratio"),
+            max_tilt_deg=_float(fall.get("max_tilt_deg", FallCriteria.max_tilt_deg), where + ": fall.max_tilt_deg"),
             ignore_contact_bodies=tuple(str(b) for b in fall.get("ignore_contact_bodies", [])),
         ),
         chains=chains,

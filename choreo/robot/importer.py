@@ -37,7 +37,7 @@ from choreo.paths import builtin_robots_dir, user_robots_dir
 from choreo.robot.actuation import apply_motor_dynamics, joint_specs, servo_gains
 from choreo.robot.body_geometry import body_points
 from choreo.robot.chains import BodyPlan, find_body_plan
-from choreo.robot.config import RobotConfig, load_config, parse_config
+from choreo.robot.config import FallCriteria, RobotConfig, load_config, parse_config
 from choreo.robot.import_log import ImportLog
 from choreo.robot.kinematics import KinematicTree
 from choreo.robot.meshes import PackageResolver
@@ -302,7 +302,7 @@ class RobotImporter:
         data["actuation"] = {"kp": gains.kp, "kv": gains.kv}
         data["stand"] = dict(stand)
         data["feet"] = {"left": plan.left_foot, "right": plan.right_foot}
-        data["fall"] = {"min_height_ratio": 0.65, "max_tilt_deg": 90.0,
+        data["fall"] = {"min_height_ratio": FallCriteria.min_height_ratio, "max_tilt_deg": FallCriteria.max_tilt_deg,
                         "ignore_contact_bodies": list(plan.ignore_contact)}
         data["chains"] = {k: list(v) for k, v in plan.chains.items()}
         data["mapping"] = {k: list(v) for k, v in plan.mapping.items()}
