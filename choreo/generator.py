@@ -174,14 +174,24 @@ class Generator(nn.Module):
         ``smooth(clip(base + S (fade * gate * (pose - base))))``, which keeps the legs inside the
         limits and removes the kinks a clip makes."""
         deviation = pose - self.base_pose if gate is None else gate * (pose - self.base_pose)
+        return self.place(deviation, start_frame)
+
+    def place(self, deviation: torch.Tensor, start_frame: int = 0, base: torch.Tensor | None = None,
+              support: torch.Tensor | None = None) -> torch.Tensor:
+        """Angles (B, T, J) in ``deviation``'s dtype for a deviation (B, T, J) rad from ``base`` (J,),
+        faded in, low-passed, mapped by ``support`` (J, J) and clipped in :meth:`compose`'s order;
+        ``base`` and ``support`` default to G's own (another pair serves checks made outside G)."""
+        dtype = deviation.dtype
+        base = (self.base_pose if base is None else base).to(dtype)
+        support = (self.support if support is None else support).to(dtype)
         if self.config.fade_in > 0:
-            deviation = deviation * self.fade_factors(start_frame, pose.shape[1], deviation.dtype)
+            deviation = deviation * self._fade_factors(start_frame, deviation.shape[1], dtype)
         if not self.config.filter_after_clip:
             deviation = self.smooth(deviation)
-        out = torch.minimum(torch.maximum(self.base_pose + deviation @ self.support.T, self.lower), self.upper)
+        out = torch.minimum(torch.maximum(base + deviation @ support.T, self.lower.to(dtype)), self.upper.to(dtype))
         return self.smooth(out) if self.config.filter_after_clip else out
 
-    def fade_factors(self, start_frame: int, frames: int, dtype: torch.dtype) -> torch.Tensor:
+    def _fade_factors(self, start_frame: int, frames: int, dtype: torch.dtype) -> torch.Tensor:
         """(1, T, J) factors on the deviation: the legs' smooth-step fade-in, 1 elsewhere."""
         t = torch.arange(start_frame, start_frame + frames, device=self.base_pose.device, dtype=dtype)
         x = torch.clamp(t / self.config.fade_in, 0.0, 1.0)[:, None]

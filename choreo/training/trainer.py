@@ -289,17 +289,14 @@ class Trainer:
 
     def _legs_as_g_moves(self, base: np.ndarray, support: np.ndarray, deviation: np.ndarray) -> np.ndarray:
         """Angles (T, J) float64 for a deviation (T, J) from ``base`` treated as G treats its own
-        (:meth:`Generator.compose`, in its order): faded in, low-passed, mapped by ``support``, clipped."""
+        (:meth:`Generator.place`: faded in, low-passed, mapped by ``support``, clipped)."""
+        device = self.G.smoothed.device
+
+        def tensor(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.asarray(a, dtype=np.float64)).to(device)
+
         with torch.no_grad():
-            x = torch.from_numpy(np.asarray(deviation, dtype=np.float64)).to(self.G.smoothed.device)[None]
-            if self.G.config.fade_in > 0:
-                x = x * self.G.fade_factors(0, x.shape[1], x.dtype)
-            if not self.G.config.filter_after_clip:
-                x = self.G.smooth(x)
-            out = torch.from_numpy(np.clip(base + x[0].cpu().numpy() @ support.T, self.robot.lower, self.robot.upper))
-            if self.G.config.filter_after_clip:
-                out = self.G.smooth(out.to(self.G.smoothed.device)[None])[0].cpu()
-            return out.numpy()
+            return self.G.place(tensor(deviation)[None], base=tensor(base), support=tensor(support))[0].cpu().numpy()
 
     def _gate_parameters(self) -> list[torch.nn.Parameter]:
         """The amplitude gate's weight and bias (empty without a gate)."""
