@@ -375,6 +375,57 @@ def test_double_support_map_and_leg_gate_start(nao, clip, tmp_path):
     np.testing.assert_array_equal(plain.G.support.numpy(), np.eye(nao.dof))
 
 
+def test_gate_start_bisects_upward_to_a_share_that_stands(nao, clip, tmp_path):
+    """With ``gate_start_refine_steps`` n the leg gate starts at a share on the bisection grid
+    between the first standing share of the coarse grid and 1, at which the clip stands."""
+    steps = 3
+    cfg = _tiny_config(pretrain_epochs=2, epochs=0, base_fractions=(0.5,), base_margin=0.3,
+                       gate_start_refine_steps=steps)
+    trainer = Trainer(nao, [clip], tmp_path, cfg)
+    for _ in range(cfg.pretrain_epochs):
+        trainer.pretrain_epoch()
+    legs = torch.from_numpy(leg_mask(nao))
+    share, body = trainer.leg_gate_start, trainer.body_gate_start
+    gate = torch.sigmoid(trainer.G.gate_head.bias.detach())
+    assert torch.allclose(gate[legs], torch.tensor(share), atol=1e-6)
+    assert torch.allclose(gate[~legs], torch.tensor(body), atol=1e-6)
+    coarse = [s for s in (0.3, 0.225, 0.15, 0.075) if s <= share + 1e-9]
+    assert coarse, share
+    start = coarse[0]
+    ticks = [start + k * (1.0 - start) / 2 ** steps for k in range(2 ** steps)]
+    assert min(abs(share - t) for t in ticks) < 1e-9
+    assert share > start  # the 6 s clip stands with more leg motion than the coarse grid's 0.3
+    assert trainer._gate_stands(body, share)
+    trainer.close()
+
+
+def test_leg_targets_low_passed_by_gs_own_filter(nao, clip, tmp_path):
+    """With ``leg_target_smoothing`` L_sim's leg targets are p^H through G's leg filter (the arms
+    and head are p^H itself), while the logged MSE stays the MSE to p^H."""
+    cfg = _tiny_config(pretrain_epochs=2, epochs=0, base_fractions=(0.5,), leg_smoothing_s=0.1,
+                       leg_target_smoothing=True)
+    trainer = Trainer(nao, [clip], tmp_path, cfg)
+    legs = leg_mask(nao)
+    raw = clip.angles
+    target = trainer.similarity_targets[0].numpy().astype(np.float64)
+    np.testing.assert_array_equal(target[:, ~legs], raw[:, ~legs].astype(np.float32))
+    kernel = gaussian_kernel(10.0)
+    half = kernel.size // 2
+    padded = np.pad(raw[:, legs], ((half, half), (0, 0)), mode="edge")
+    expected = np.stack([np.convolve(padded[:, j], kernel, mode="valid") for j in range(padded.shape[1])], axis=1)
+    np.testing.assert_allclose(target[:, legs], expected, atol=2e-5)
+    assert np.abs(target[:, legs] - raw[:, legs]).max() > 0.01  # the filter did something
+    with torch.no_grad():
+        out = trainer.generate_all()[0].numpy().astype(np.float64)
+    record = trainer.pretrain_epoch()  # logs the MSE of the dance it started from
+    trainer.close()
+    assert record["mse"] == pytest.approx(np.mean((out - raw) ** 2), rel=1e-4)
+    assert abs(np.mean((out - target) ** 2) - record["mse"]) > 1e-4 * record["mse"]
+    plain = Trainer(nao, [clip], tmp_path / "plain", _tiny_config(pretrain_epochs=1, epochs=0, base_fractions=(0.5,)))
+    plain.close()
+    assert plain.similarity_targets is plain.targets
+
+
 @pytest.mark.parametrize("yields", [True, False])
 def test_the_gate_takes_no_lsim_step_while_dances_fall(nao, clip, tmp_path, yields):
     """With the stability term switched off (omega 0), an epoch whose dance falls leaves the gate

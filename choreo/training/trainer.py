@@ -81,6 +81,8 @@ class TrainConfig:
     leg_smoothing_s: float = 0.1  # Gaussian sigma (s) on G's leg motion: -3 dB at 1.3 Hz; 0: none
     leg_filter_after_clip: bool = False  # low-pass the legs after the joint-limit clip (else before S)
     fade_in_s: float = 0.0  # G's leg motion rises from 0 over this long at each song's start; 0: none
+    gate_start_refine_steps: int = 0  # bisections of the leg gate's start above the first share that stood
+    leg_target_smoothing: bool = False  # L_sim's leg targets are p^H low-passed by G's leg filter
     d_lr: float = 2e-3
     window_s: float = 4.0
     ramp_s: float = 1.0
@@ -251,6 +253,7 @@ class Trainer:
         self.buffer = ReplayBuffer(cfg.buffer_size, cfg.ramp_frames + cfg.window_frames, J)
         self.features = [torch.from_numpy(d.features).to(self.device)[None] for d in dances]
         self.targets = [torch.from_numpy(d.angles.astype(np.float32)).to(self.device) for d in dances]
+        self.similarity_targets = self._similarity_targets()
         self.stand_t = torch.from_numpy(self.stand.astype(np.float32)).to(self.device)
         self.history: list[dict[str, Any]] = []
         self.pretrain_done = 0
@@ -281,6 +284,15 @@ class Trainer:
                 self.G.set_support(support_projector(robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
         self.saved_epochs = self.done_epochs
+
+    def _similarity_targets(self) -> list[torch.Tensor]:
+        """L_sim's targets, (T_i, J) each: p^H, its legs low-passed by G's own leg filter when
+        ``leg_target_smoothing`` (else p^H itself). Fitted to raw p^H, G learns to undo its filter
+        (its legs then carry the raw dance's 1-2 Hz motion, which is what topples the robot)."""
+        if not self.config.leg_target_smoothing:
+            return self.targets
+        with torch.no_grad():
+            return [self.G.smooth(t[None])[0] for t in self.targets]
 
     @property
     def leg_smoothing_frames(self) -> float:
@@ -401,7 +413,8 @@ class Trainer:
         for group in self.opt_pre.param_groups:
             group["lr"] = self.config.pretrain_lr_at(self.pretrain_done)
         outs = self.generate_all()
-        loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.targets)]).mean()
+        loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.similarity_targets)]).mean()
+        mse_value = self._mse_to_human(outs, loss)
         self.opt_pre.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.G.parameters(), self.config.grad_clip)
@@ -409,7 +422,14 @@ class Trainer:
         self.pretrain_done += 1
         if self.pretrain_done == self.config.pretrain_epochs:
             self._end_pretraining()
-        return EpochRecord("pretrain", self.done_epochs, float(loss.detach()), 0.0).to_dict()
+        return EpochRecord("pretrain", self.done_epochs, mse_value, 0.0).to_dict()
+
+    def _mse_to_human(self, outs: list[torch.Tensor], loss: torch.Tensor) -> float:
+        """The reported MSE: to p^H itself, whatever L_sim's targets (``loss`` when they are p^H)."""
+        if self.similarity_targets is self.targets:
+            return float(loss.detach())
+        with torch.no_grad():
+            return float(torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.targets)]).mean())
 
     def _end_pretraining(self) -> None:
         """Keep G-only, then start the gate where G's own dances stand.
@@ -419,23 +439,42 @@ class Trainer:
         legs) of :data:`START_BODY_GATES` x ``(m, 3m/4, m/2, m/4)`` at which MuJoCo keeps the robot
         standing through every training dance as G now generates it (the last pair if none does):
         the adversarial phase then starts on the stable side of the fall boundary, its first epoch
-        is stable, and the MSE term opens the gate from there at the slower post-stable rate.
+        is stable, and the MSE term opens the gate from there at the slower post-stable rate. With
+        ``gate_start_refine_steps`` n > 0 the leg share is then bisected n times between that share
+        and 1 at the same body gate, and the gate starts at the largest share that stood.
         """
         self.g_only_state = ckpt.state_to_cpu(self.G.state_dict())
         margin = self.config.base_margin
         if self.G.gate_head is None or not 0.0 < margin < 1.0 or not self.legs.any():
             return
-        legs = torch.from_numpy(self.legs).to(self.G.gate_head.bias.device)
-        names = self.robot.joint_names
         shares = (margin, 0.75 * margin, 0.5 * margin, 0.25 * margin)
         for body, share in itertools.product(START_BODY_GATES, shares):
-            with torch.no_grad():
-                self.G.gate_head.bias[~legs] = math.log(body / (1.0 - body))
-                self.G.gate_head.bias[legs] = math.log(share / (1.0 - share))
-                dances = [a.cpu().numpy().astype(np.float64) for a in self.generate_all()]
-            if all(not r.fell for r in self.simulator.play_many([Trajectory.from_fps(names, a) for a in dances])):
+            if stood := self._gate_stands(body, share):
                 break
+        if stood:  # bisect upward toward a fully open leg gate
+            low, high = share, 1.0
+            for _ in range(self.config.gate_start_refine_steps):
+                middle = 0.5 * (low + high)
+                low, high = (middle, high) if self._gate_stands(body, middle) else (low, middle)
+            share = low
+            self._set_gate(body, share)
         self.leg_gate_start, self.body_gate_start = share, body
+
+    def _set_gate(self, body: float, legs: float) -> None:
+        """Set the gate's biases to the shares ``body`` (arms, head) and ``legs``, both in (0, 1)."""
+        mask = torch.from_numpy(self.legs).to(self.G.gate_head.bias.device)
+        with torch.no_grad():
+            self.G.gate_head.bias[~mask] = math.log(body / (1.0 - body))
+            self.G.gate_head.bias[mask] = math.log(legs / (1.0 - legs))
+
+    def _gate_stands(self, body: float, legs: float) -> bool:
+        """:meth:`_set_gate`, then whether MuJoCo keeps the robot standing through every training
+        dance as G generates it."""
+        self._set_gate(body, legs)
+        with torch.no_grad():
+            dances = [a.cpu().numpy().astype(np.float64) for a in self.generate_all()]
+        trajectories = [Trajectory.from_fps(self.robot.joint_names, a) for a in dances]
+        return all(not r.fell for r in self.simulator.play_many(trajectories))
 
     def adversarial_epoch(self) -> dict[str, Any]:
         cfg = self.config
@@ -445,7 +484,8 @@ class Trainer:
         self.D.train()
         clock = _Clock()
         outs, stab_outs = self.generate_for_training()
-        sim_loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.targets)]).mean()
+        sim_loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.similarity_targets)]).mean()
+        mse_value = self._mse_to_human(outs, sim_loss)
         frames = [d.frames for d in self.dances]
         windows = sample_windows(self.rng, frames, cfg.windows_per_epoch, cfg.ramp_frames, cfg.window_frames,
                                  cfg.start_fraction, cfg.hard_fraction, self.last_falls)
@@ -498,7 +538,6 @@ class Trainer:
         stab = self.stability_boost * stability_loss(prob, mask, beta=self.beta, logits=logits)
         with torch.no_grad():
             bce = stability_loss(prob, mask, beta=torch.ones_like(prob), logits=logits)
-        mse_value = float(sim_loss.detach())
         if stable:
             self.stable_epochs += 1
         key = (0.0 if stable else 1.0, -float(np.mean(completion)), mse_value)
