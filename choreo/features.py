@@ -371,6 +371,35 @@ def _trim_weak_beats(beats: np.ndarray, local: np.ndarray) -> np.ndarray:
     return beats[keep[0]: keep[-1] + 1]
 
 
+def change_tempo(values: np.ndarray, factor: float) -> np.ndarray:
+    """Features (T, F) of the same music played ``factor`` times as fast: (round(T / factor), F).
+
+    Frame t of the result is the input's frame nearest ``t * factor``; the MFCC deltas (per-frame
+    derivatives) are multiplied by ``factor``; each beat lands on the frame nearest
+    ``beat / factor`` and the beat phase is recomputed from the moved beats. The tempogram
+    (onset autocorrelation at multiples of the beat) is tempo-relative and is kept as is.
+    """
+    values = np.asarray(values, dtype=np.float32)
+    if values.ndim != 2 or values.shape[1] != N_FEATURES:
+        raise ValueError(f"features must have shape (T, {N_FEATURES}), got {values.shape}")
+    if not factor > 0:
+        raise ValueError(f"tempo factor must be positive, got {factor}")
+    if factor == 1.0:
+        return values.copy()
+    n_frames = max(1, int(round(len(values) / factor)))
+    source = np.minimum(np.rint(np.arange(n_frames) * factor).astype(np.int64), len(values) - 1)
+    out = values[source].copy()
+    deltas = [FEATURE_NAMES.index(n) for n in FEATURE_NAMES if n.startswith("mfcc_delta")]
+    out[:, deltas] *= factor
+    mask, phase = FEATURE_NAMES.index("beat_mask"), FEATURE_NAMES.index("beat_phase")
+    beats = np.unique(np.rint(np.flatnonzero(values[:, mask] > 0.5) / factor).astype(np.int64))
+    beats = beats[beats < n_frames]
+    period = float(np.median(np.diff(beats))) if len(beats) > 1 else FPS / 2.0
+    out[:, mask] = beat_mask(beats, n_frames)
+    out[:, phase] = beat_phase(beats, n_frames, period)
+    return out
+
+
 def beat_mask(beat_frames: np.ndarray, n_frames: int) -> np.ndarray:
     """(T,) float32: 1 on each beat frame, 0 elsewhere."""
     mask = np.zeros(n_frames, np.float32)

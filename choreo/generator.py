@@ -43,6 +43,7 @@ class GeneratorConfig:
     leg_smoothing: float = 0.0  # Gaussian sigma (frames at 100 fps) on the legs' deviation; 0: none
     fade_in: float = 0.0  # frames (100 fps) over which the legs' deviation rises from 0 at the song's start; 0: none
     filter_after_clip: bool = False  # low-pass the legs after the clip (True since 2026-12-13), else before S
+    gate_kernel: int = 0  # 0: the gate reads the decoder (music); k > 0: a k-tap conv over G's own motion
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -105,7 +106,14 @@ class Generator(nn.Module):
         self.encoder = nn.Sequential(*[_ResidualBlock(C, config.kernel, d) for d in config.encoder_dilations])
         self.decoder = nn.Sequential(*[_ResidualBlock(C, config.kernel, d) for d in config.decoder_dilations])
         self.head = nn.Conv1d(C, J, 1)
-        self.gate_head = nn.Conv1d(C, J, 1) if config.amplitude_gate else None
+        if not config.amplitude_gate:
+            self.gate_head = None
+        elif config.gate_kernel > 0:  # the gate sees the pose's deviation and speed, not the music
+            if config.gate_kernel % 2 != 1:
+                raise ValueError("gate_kernel must be odd")
+            self.gate_head = nn.Conv1d(2 * J, J, config.gate_kernel, padding=config.gate_kernel // 2)
+        else:
+            self.gate_head = nn.Conv1d(C, J, 1)
         with torch.no_grad():
             self.head.weight.mul_(0.1)
             pose = base if init_pose is None else np.asarray(init_pose, np.float32)
@@ -130,7 +138,8 @@ class Generator(nn.Module):
         halo = (c.kernel - 1) // 2
         internal = halo * (sum(c.encoder_dilations) + sum(c.decoder_dilations)) + 2  # +2: patch and interpolation
         smoothing = -(-(self.smoothing_kernel.numel() // 2) // c.stride)  # the leg filter's half-width, in strides
-        return (internal + smoothing) * c.stride
+        motion_gate = c.gate_kernel // 2 + 1 if c.gate_kernel > 0 else 0  # its taps and the speed's difference
+        return (internal + smoothing + motion_gate) * c.stride
 
     def forward(self, features: torch.Tensor, start_frame: int = 0) -> torch.Tensor:
         """Angles (B, T, J) rad for raw features (B, T, F) at 100 fps.
@@ -157,9 +166,20 @@ class Generator(nn.Module):
         def up(y: torch.Tensor) -> torch.Tensor:  # 25 -> 100 frames/s, linear
             return F.interpolate(y, scale_factor=s, mode="linear", align_corners=False)[:, :, :T].transpose(1, 2)
 
-        pose = self.lower + (self.upper - self.lower) * (torch.tanh(up(self.head(h))) + 1) * 0.5
-        gate = torch.sigmoid(up(self.gate_head(h))) if self.gate_head is not None else None
-        return pose, gate
+        unit = torch.tanh(self.head(h))  # (B, J, T / stride) in [-1, 1] across each joint's range
+        pose = self.lower + (self.upper - self.lower) * (up(unit) + 1) * 0.5
+        if self.gate_head is None:
+            return pose, None
+        return pose, torch.sigmoid(up(self.gate_head(self._motion(unit) if self.config.gate_kernel > 0 else h)))
+
+    def _motion(self, unit: torch.Tensor) -> torch.Tensor:
+        """(B, 2J, T') the motion gate's input: the pose's deviation from the base and its change per
+        internal frame, both in units of the joint ranges, detached (the gate reads the motion; it
+        does not shape it)."""
+        base = (2 * (self.base_pose - self.lower) / (self.upper - self.lower) - 1)[None, :, None]
+        deviation = unit.detach() - base
+        speed = torch.diff(deviation, dim=2, prepend=deviation[:, :, :1])
+        return torch.cat([deviation, speed], dim=1)
 
     def compose(self, pose: torch.Tensor, gate: torch.Tensor | None, start_frame: int = 0) -> torch.Tensor:
         """``clip(base + S smooth(fade * gate * (pose - base)))``: the gate scales the pose's

@@ -19,7 +19,7 @@ from choreo.audio import ANALYSIS_SR, audio_hash, load_audio
 from choreo.cli.main import main as cli_main
 from choreo.errors import AudioError
 from choreo.features import (
-    BEAT, FEATURE_NAMES, FPS, PITCH, STRENGTH, MusicFeatures, _frame_features, beat_phase,
+    BEAT, FEATURE_NAMES, FPS, PITCH, STRENGTH, MusicFeatures, _frame_features, beat_phase, change_tempo,
     feature_cache_path, features_for_file, music_features,
 )
 from conftest import run_cli
@@ -376,3 +376,26 @@ def test_unwritable_cache_still_returns_features(tmp_path, monkeypatch):
     sf.write(path, song(3.0), 44_100)
     f = features_for_file(path)
     assert f.frames == 301 and f.tempo_bpm == pytest.approx(120.0, rel=0.02)
+
+
+# ------------------------------------------------------------------ tempo change (stability songs)
+def test_change_tempo_matches_the_faster_song():
+    """Features of a 100-BPM click track played 1.2x as fast put their beats where the features
+    of the same track at 120 BPM have theirs, with the same beat phase."""
+    slow_y, _ = click_track(100, 12.0, first_s=0.6)
+    fast_y, _ = click_track(120, 10.0, first_s=0.5)
+    slow = music_features(slow_y, ANALYSIS_SR).values
+    fast = music_features(fast_y, ANALYSIS_SR).values
+    changed = change_tempo(slow, 1.2)
+    assert changed.shape == (round(len(slow) / 1.2), len(FEATURE_NAMES))
+    mask, phase = FEATURE_NAMES.index("beat_mask"), FEATURE_NAMES.index("beat_phase")
+    got, want = np.flatnonzero(changed[:, mask]), np.flatnonzero(fast[:, mask])
+    assert len(got) >= 15 and abs(len(got) - len(want)) <= 1
+    assert np.median(np.diff(got)) == pytest.approx(50, abs=1)  # 0.5 s between beats
+    assert max(np.abs(want - g).min() for g in got) <= 3  # each moved beat within 30 ms of a real one
+    n = min(len(changed), len(fast))
+    wrapped = np.abs(changed[:n, phase] - fast[:n, phase])
+    assert np.median(np.minimum(wrapped, 1 - wrapped)) < 0.05
+    np.testing.assert_array_equal(change_tempo(slow, 1.0), slow)
+    with pytest.raises(ValueError):
+        change_tempo(slow, 0.0)

@@ -103,10 +103,12 @@ def test_generator_stays_inside_limits(nao):
 
 @settings(max_examples=12, deadline=None)
 @given(frames=st.integers(1, 1500), chunk=st.integers(4, 700), seed=st.integers(0, 2**16),
-       smoothing=st.sampled_from([0.0, 6.0]), fade_in=st.sampled_from([0.0, 150.0]), after_clip=st.booleans())
-def test_generate_in_chunks_equals_one_pass(frames, chunk, seed, smoothing, fade_in, after_clip):
+       smoothing=st.sampled_from([0.0, 6.0]), fade_in=st.sampled_from([0.0, 150.0]), after_clip=st.booleans(),
+       gate_kernel=st.sampled_from([0, 5]))
+def test_generate_in_chunks_equals_one_pass(frames, chunk, seed, smoothing, fade_in, after_clip, gate_kernel):
     torch.manual_seed(0)
-    config = GeneratorConfig(joints=4, channels=8, leg_smoothing=smoothing, fade_in=fade_in, filter_after_clip=after_clip)
+    config = GeneratorConfig(joints=4, channels=8, leg_smoothing=smoothing, fade_in=fade_in, filter_after_clip=after_clip,
+                             gate_kernel=gate_kernel)
     g = Generator(config, -np.ones(4), np.ones(4))
     g.set_smoothed_joints(np.array([False, True, True, False]))
     f = np.random.default_rng(seed).normal(size=(frames, 18)).astype(np.float32)
@@ -114,6 +116,26 @@ def test_generate_in_chunks_equals_one_pass(frames, chunk, seed, smoothing, fade
     chunked = generate_angles(g, f, chunk_frames=chunk)
     assert chunked.shape == (frames, 4)
     np.testing.assert_allclose(chunked, whole, atol=1e-5)
+
+
+def test_motion_gate_reads_the_pose_without_shaping_it():
+    """``gate_kernel`` > 0: the gate is a conv over G's own pose; its gradient trains the gate
+    but does not reach the pose head, and two songs whose poses agree get the same gate."""
+    torch.manual_seed(0)
+    g = Generator(GeneratorConfig(joints=4, channels=8, gate_kernel=5), -np.ones(4), np.ones(4))
+    with torch.no_grad():
+        g.gate_head.weight.normal_()  # a gate that depends visibly on the motion
+    f = torch.randn(1, 400, 18)
+    pose, gate = g.parts(f)
+    gate.sum().backward()
+    assert g.head.weight.grad is None or float(g.head.weight.grad.abs().max()) == 0.0
+    assert float(g.gate_head.weight.grad.abs().max()) > 0
+    assert float(gate.detach().std()) > 1e-3
+    with torch.no_grad():
+        g.head.weight.zero_()  # every song now has the same (constant) pose ...
+        _, gate_a = g.parts(f)
+        _, gate_b = g.parts(torch.randn(1, 400, 18))
+    torch.testing.assert_close(gate_a, gate_b)  # ... and so the same gate
 
 
 def test_leg_smoothing_low_passes_only_the_smoothed_joints():
@@ -397,6 +419,30 @@ def test_gate_start_bisects_upward_to_a_share_that_stands(nao, clip, tmp_path):
     assert share > start  # the 6 s clip stands with more leg motion than the coarse grid's 0.3
     assert trainer._gate_stands(body, share)
     trainer.close()
+
+
+def test_stability_songs_are_simulated_but_not_imitated(nao, clip, tmp_path):
+    """``stability_tempos``: the clip's music at another tempo is danced by G, simulated with the
+    training dance and sampled for D's windows, without entering L_sim."""
+    cfg = _tiny_config(pretrain_epochs=2, epochs=2, windows_per_epoch=8, base_fractions=(0.5,),
+                       stability_tempos=(1.25,), d_warmup_epochs=0)
+    trainer = Trainer(nao, [clip], tmp_path, cfg)
+    (song,) = trainer.stability_features
+    assert song.shape[1] == round(clip.frames / 1.25)
+    records = [trainer.pretrain_epoch() for _ in range(2)]
+    records.append(trainer.adversarial_epoch())
+    outs, stab_outs = trainer.generate_for_training()
+    trainer.close()
+    assert len(outs) == 1 and len(stab_outs) == 2 and stab_outs[1].shape[0] == song.shape[1]
+    assert len(trainer.last_falls) == 2
+    record = records[-1]
+    assert 0.0 <= record["stability_song_completion"] <= 1.0
+    assert len(record["completion"]) == 1  # Table II's completion: the training dance only
+    # the stable flag covers both: it is set only when the clip and the song both stood
+    song_stood = trainer.last_falls[1] is None
+    assert record["stable"] == (song_stood and trainer.last_falls[0] is None)
+    with pytest.raises(ValueError, match="exclude"):
+        Trainer(nao, [clip], tmp_path / "both", _tiny_config(stability_tempos=(1.1,), human_variant_share=0.5))
 
 
 def test_leg_targets_low_passed_by_gs_own_filter(nao, clip, tmp_path):

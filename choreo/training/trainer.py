@@ -37,6 +37,7 @@ import torch
 
 from choreo.discriminator import Discriminator, DiscriminatorConfig
 from choreo.errors import CheckpointError, ChoreoError
+from choreo.features import change_tempo
 from choreo.generator import Generator, GeneratorConfig
 from choreo.robot.model import Robot
 from choreo.simulation import Simulator
@@ -82,6 +83,8 @@ class TrainConfig:
     leg_filter_after_clip: bool = False  # low-pass the legs after the joint-limit clip (else before S)
     fade_in_s: float = 0.0  # G's leg motion rises from 0 over this long at each song's start; 0: none
     gate_start_refine_steps: int = 0  # bisections of the leg gate's start above the first share that stood
+    gate_kernel: int = 0  # 0: the gate reads the music (decoder); k > 0: a k-tap conv over G's motion (25 fps)
+    stability_tempos: tuple[float, ...] = ()  # tempo factors of the stability songs (training music resampled)
     leg_target_smoothing: bool = False  # L_sim's leg targets are p^H low-passed by G's leg filter
     d_lr: float = 2e-3
     window_s: float = 4.0
@@ -164,6 +167,7 @@ class EpochRecord:
     gate_legs: float | None = None
     gate_body: float | None = None
     completion: list[float] = field(default_factory=list)
+    stability_song_completion: float | None = None
     timing: dict[str, float] = field(default_factory=dict)
     rolled_back: bool = False
     step_scale: float | None = None
@@ -233,7 +237,8 @@ class Trainer:
         mean, std = feature_normalisation(dances)
         self.legs = leg_mask(robot)
         g_config = GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames,
-                                   fade_in=cfg.fade_in_s * FPS, filter_after_clip=cfg.leg_filter_after_clip)
+                                   fade_in=cfg.fade_in_s * FPS, filter_after_clip=cfg.leg_filter_after_clip,
+                                   gate_kernel=cfg.gate_kernel)
         self.G = Generator(g_config, robot.lower, robot.upper, mean, std, init_pose=self.stand,
                            base_pose=self.stand).to(self.device)
         self.G.set_smoothed_joints(self.legs)  # a no-op filter when leg_smoothing_s is 0
@@ -252,6 +257,7 @@ class Trainer:
         self.opt_d = torch.optim.Adam(self.D.parameters(), lr=cfg.d_lr)
         self.buffer = ReplayBuffer(cfg.buffer_size, cfg.ramp_frames + cfg.window_frames, J)
         self.features = [torch.from_numpy(d.features).to(self.device)[None] for d in dances]
+        self.stability_features = [torch.from_numpy(f).to(self.device)[None] for f in self._stability_songs()]
         self.targets = [torch.from_numpy(d.angles.astype(np.float32)).to(self.device) for d in dances]
         self.similarity_targets = self._similarity_targets()
         self.stand_t = torch.from_numpy(self.stand.astype(np.float32)).to(self.device)
@@ -259,7 +265,7 @@ class Trainer:
         self.pretrain_done = 0
         self.adversarial_done = 0
         self.stable_epochs = 0
-        self.last_falls: list[int | None] = [None] * len(dances)
+        self.last_falls: list[int | None] = [None] * (len(dances) + len(self.stability_features))
         self.g_only_state: dict[str, torch.Tensor] | None = None
         self.best_state: dict[str, torch.Tensor] | None = None
         self.best_key: tuple[float, float] | None = None
@@ -284,6 +290,16 @@ class Trainer:
                 self.G.set_support(support_projector(robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
         self.saved_epochs = self.done_epochs
+
+    def _stability_songs(self) -> list[np.ndarray]:
+        """Music features (T', F) of the *stability songs*: training dance i's music resampled to
+        the tempo factor ``stability_tempos[i % k]`` (:func:`choreo.features.change_tempo`). G dances them in the
+        adversarial phase for the stability term and the stable-epoch check only (they have no
+        p^H), so the gate learns where to hold back on music it does not imitate."""
+        tempos = self.config.stability_tempos
+        if tempos and self.config.human_variant_share > 0:
+            raise ValueError("stability_tempos and human_variant_share exclude each other (no p^H for the songs)")
+        return [change_tempo(d.features, tempos[i % len(tempos)]) for i, d in enumerate(self.dances)] if tempos else []
 
     def _similarity_targets(self) -> list[torch.Tensor]:
         """L_sim's targets, (T_i, J) each: p^H, its legs low-passed by G's own leg filter when
@@ -392,7 +408,7 @@ class Trainer:
         reaches the pose head only with weight ``pose_stability_weight`` (the amplitude gate fully)."""
         w = self.config.pose_stability_weight
         sim_outs, stab_outs, gates = [], [], []
-        for f in self.features:
+        for f in self.features + self.stability_features:
             pose, gate = self.G.parts(f)
             if gate is None:
                 sim_outs.append(self.G.compose(pose, None)[0])
@@ -406,7 +422,7 @@ class Trainer:
             g = torch.cat(gates, dim=0)
             legs = torch.from_numpy(self.legs).to(g.device)
             self._gate_means = (float(g[:, legs].mean()) if legs.any() else math.nan, float(g[:, ~legs].mean()))
-        return sim_outs, stab_outs
+        return sim_outs[:len(self.features)], stab_outs
 
     def pretrain_epoch(self) -> dict[str, Any]:
         self.G.train()
@@ -469,10 +485,10 @@ class Trainer:
 
     def _gate_stands(self, body: float, legs: float) -> bool:
         """:meth:`_set_gate`, then whether MuJoCo keeps the robot standing through every training
-        dance as G generates it."""
+        dance and stability song as G generates it."""
         self._set_gate(body, legs)
         with torch.no_grad():
-            dances = [a.cpu().numpy().astype(np.float64) for a in self.generate_all()]
+            dances = [self.G(f)[0].cpu().numpy().astype(np.float64) for f in self.features + self.stability_features]
         trajectories = [Trajectory.from_fps(self.robot.joint_names, a) for a in dances]
         return all(not r.fell for r in self.simulator.play_many(trajectories))
 
@@ -486,7 +502,7 @@ class Trainer:
         outs, stab_outs = self.generate_for_training()
         sim_loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.similarity_targets)]).mean()
         mse_value = self._mse_to_human(outs, sim_loss)
-        frames = [d.frames for d in self.dances]
+        frames = [d.frames for d in self.dances] + [f.shape[1] for f in self.stability_features]
         windows = sample_windows(self.rng, frames, cfg.windows_per_epoch, cfg.ramp_frames, cfg.window_frames,
                                  cfg.start_fraction, cfg.hard_fraction, self.last_falls)
         win, valid = build_windows(stab_outs, windows, self.stand_t, cfg.ramp_frames, cfg.window_frames)
@@ -504,7 +520,7 @@ class Trainer:
                                    leg_share=self.blend_share)
             variants = np.where(kind[:, None, None] == 0, variants, blended)
         var_valid = valid.copy()
-        full_np = [o.detach().cpu().numpy().astype(np.float64) for o in outs]
+        full_np = [o.detach().cpu().numpy().astype(np.float64) for o in stab_outs]  # the stability songs too
         clock.lap("generate")
 
         # MuJoCo: whole dances + windows + variants, one batch
@@ -516,7 +532,8 @@ class Trainer:
         clock.lap("simulate")
         full_res = results[:len(full_np)]
         win_res = results[len(full_np):]
-        completion = [r.completion_ratio for r in full_res]
+        completion = [r.completion_ratio for r in full_res[:len(outs)]]  # the training dances
+        song_completion = [r.completion_ratio for r in full_res[len(outs):]]  # the stability songs
         self.last_falls = [None if not r.fell else int(np.argmax(r.fallen)) for r in full_res]
         stable = all(not r.fell for r in full_res)
         falls = np.array([int(np.argmax(r.fallen)) if r.fell else self.buffer.frames for r in win_res], dtype=np.int64)
@@ -571,6 +588,7 @@ class Trainer:
             leg_scale=round(self.leg_scale, 4), blend_share=round(self.blend_share, 4),
             gate_legs=round(self._gate_means[0], 4), gate_body=round(self._gate_means[1], 4),
             completion=[round(c, 5) for c in completion], timing=clock.laps,
+            stability_song_completion=float(np.mean(song_completion)) if song_completion else None,
             rolled_back=rolled_back, step_scale=round(self.step_scale, 4),
             stability_boost=round(self.stability_boost, 4),
         )
