@@ -465,13 +465,14 @@ def test_an_imported_robot_trains_and_evaluates(home, imported, tmp_path, capsys
     assert main(["prepare", str(sequence), "--robot", "op3", "--out", str(prepared)]) == 0
     capsys.readouterr()
     assert main(["train", "--robot", "op3", "--data", str(prepared), "--out", str(ckpt), "--pretrain-epochs", "3",
-                 "--epochs", "1", "--threads", "2", "--channels", "8", "--json"]) == 0
+                 "--epochs", "1", "--threads", "2", "--channels", "8", "--smooth-leg-targets", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["robot"] == "op3" and summary["pretrain_epochs"] == 3 and summary["adversarial_epochs"] == 1
     robot = load_robot("op3")
     model = load_model(ckpt, robot)
     assert model.robot == "op3" and model.joint_names == robot.joint_names
     assert model.generator_config["channels"] == 8 and summary["config"]["channels"] == 8
+    assert summary["config"]["leg_target_smoothing"] is True
     dance = load_many([prepared], robot)[0]
     angles = generate(ckpt / "model.pt", dance.features)
     assert angles.shape == (dance.frames, robot.dof)
