@@ -177,6 +177,11 @@ class EpochRecord:
         return asdict(self)
 
 
+def _mean_similarity(outs: list[torch.Tensor], targets: list[torch.Tensor]) -> torch.Tensor:
+    """L_sim averaged over dances, each counting once: ``outs`` and ``targets`` (T_i, J) each."""
+    return torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, targets)]).mean()
+
+
 def configure_torch(threads: int, seed: int) -> None:
     """Fixed thread count, deterministic kernels, seeded RNGs: the same seed gives the same training."""
     torch.set_num_threads(max(1, threads))
@@ -429,7 +434,7 @@ class Trainer:
         for group in self.opt_pre.param_groups:
             group["lr"] = self.config.pretrain_lr_at(self.pretrain_done)
         outs = self.generate_all()
-        loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.similarity_targets)]).mean()
+        loss = _mean_similarity(outs, self.similarity_targets)
         mse_value = self._mse_to_human(outs, loss)
         self.opt_pre.zero_grad(set_to_none=True)
         loss.backward()
@@ -445,7 +450,7 @@ class Trainer:
         if self.similarity_targets is self.targets:
             return float(loss.detach())
         with torch.no_grad():
-            return float(torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.targets)]).mean())
+            return float(_mean_similarity(outs, self.targets))
 
     def _end_pretraining(self) -> None:
         """Keep G-only, then start the gate where G's own dances stand.
@@ -500,7 +505,7 @@ class Trainer:
         self.D.train()
         clock = _Clock()
         outs, stab_outs = self.generate_for_training()
-        sim_loss = torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, self.similarity_targets)]).mean()
+        sim_loss = _mean_similarity(outs, self.similarity_targets)
         mse_value = self._mse_to_human(outs, sim_loss)
         frames = [d.frames for d in self.dances] + [f.shape[1] for f in self.stability_features]
         windows = sample_windows(self.rng, frames, cfg.windows_per_epoch, cfg.ramp_frames, cfg.window_frames,
