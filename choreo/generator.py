@@ -13,6 +13,7 @@ limits as buffers, so a saved state is self-contained.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,8 @@ class GeneratorConfig:
     fade_in: float = 0.0  # frames (100 fps) over which the legs' deviation rises from 0 at the song's start; 0: none
     filter_after_clip: bool = False  # low-pass the legs after the clip (True since 2026-12-13), else before S
     gate_kernel: int = 0  # 0: the gate reads the decoder (music); k > 0: a k-tap conv over G's own motion
+    leg_limit_fit: bool = False  # scale each frame's leg deviation into the limits instead of clipping each joint
+    balance_filter: bool = False  # G's dances go through choreo.balance.BalanceFilter (needs the robot)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -208,8 +211,23 @@ class Generator(nn.Module):
             deviation = deviation * self._fade_factors(start_frame, deviation.shape[1], dtype)
         if not self.config.filter_after_clip:
             deviation = self.smooth(deviation)
-        out = torch.minimum(torch.maximum(base + deviation @ support.T, self.lower.to(dtype)), self.upper.to(dtype))
+        deviation = deviation @ support.T
+        if self.config.leg_limit_fit:
+            deviation = deviation * self._leg_fit(base, deviation)
+        out = torch.minimum(torch.maximum(base + deviation, self.lower.to(dtype)), self.upper.to(dtype))
         return self.smooth(out) if self.config.filter_after_clip else out
+
+    def _leg_fit(self, base: torch.Tensor, deviation: torch.Tensor) -> torch.Tensor:
+        """(B, T, J) factors: on the legs, the largest ``s`` in (0, 1] per frame with ``base + s d``
+        inside every leg joint's limits; 1 elsewhere. Scaling the frame's whole leg deviation keeps
+        it in the support map's null space, where a joint-by-joint clip tilts a planted foot."""
+        dtype = deviation.dtype
+        room = torch.where(deviation > 0, self.upper.to(dtype) - base, base - self.lower.to(dtype))
+        legs = self.smoothed.to(dtype) > 0.5
+        ratio = torch.where(legs & (deviation.abs() > 1e-9), room.clamp(min=0.0) / deviation.abs().clamp(min=1e-9),
+                            torch.full_like(deviation, math.inf))
+        share = ratio.amin(dim=-1, keepdim=True).clamp(max=1.0)
+        return torch.where(legs, share, torch.ones_like(share))
 
     def _fade_factors(self, start_frame: int, frames: int, dtype: torch.dtype) -> torch.Tensor:
         """(1, T, J) factors on the deviation: the legs' smooth-step fade-in, 1 elsewhere."""
@@ -287,11 +305,14 @@ def gaussian_kernel(sigma_frames: float) -> np.ndarray:
     return k / k.sum()
 
 
-def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 3000) -> np.ndarray:
+def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 3000,
+                    robot: Any = None) -> np.ndarray:
     """Angles (T, J) float64 rad for features (T, F) of a whole song, in bounded memory.
 
     The song is cut into chunks of ``chunk_frames`` frames (rounded to the stride), each computed
     with :attr:`Generator.context_frames` of music on both sides, so the result equals one pass.
+    A model whose config has ``balance_filter`` needs its ``robot`` (:class:`choreo.robot.Robot`):
+    the whole dance then goes through :class:`choreo.balance.BalanceFilter`.
     """
     features = np.asarray(features, dtype=np.float32)
     if features.ndim != 2 or features.shape[1] != model.config.feature_dim:
@@ -322,16 +343,24 @@ def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 
                 out[start:stop] = y.double().cpu().numpy()
     finally:
         model.train(was_training)
+    if model.config.balance_filter:
+        from choreo.balance import balance_filter_for
+
+        if robot is None:
+            raise ChoreoError("this model balances its dances with the robot's kinematics; pass the robot")
+        balance = balance_filter_for(robot, model)
+        out = balance.apply(out) if balance is not None else out
     return out
 
 
 def generate(checkpoint_or_model: Generator | str | Path | Any, features: np.ndarray,
-             which: str = "dancehat", chunk_frames: int = 3000) -> np.ndarray:
+             which: str = "dancehat", chunk_frames: int = 3000, robot: Any = None) -> np.ndarray:
     """The robot dance (T, J) rad for music ``features`` (T, 18) at 100 fps; any song length.
 
     ``checkpoint_or_model`` is a :class:`Generator`, a checkpoint path (file or folder) or a
     loaded :class:`choreo.training.checkpoint.ModelCheckpoint`; ``which`` picks the checkpoint's
     ``"dancehat"`` (default) or ``"g_only"`` generator. Columns follow the robot's joint names.
+    Models with a balance filter (:func:`generate_angles`) use ``robot``, by default the checkpoint's.
     """
     if isinstance(checkpoint_or_model, Generator):
         model = checkpoint_or_model
@@ -342,4 +371,9 @@ def generate(checkpoint_or_model: Generator | str | Path | Any, features: np.nda
         if not isinstance(ckpt, ModelCheckpoint):
             ckpt = load_model(Path(checkpoint_or_model))
         model = ckpt.generator(which)
-    return generate_angles(model, features, chunk_frames=chunk_frames)
+        if robot is None and model.config.balance_filter:
+            from choreo.robot import load_robot
+
+            robot = load_robot(ckpt.robot)
+            ckpt.check_robot(robot)
+    return generate_angles(model, features, chunk_frames=chunk_frames, robot=robot)

@@ -119,7 +119,7 @@ def make_dance(
         ckpt_path = Path(checkpoint) if checkpoint is not None else default_checkpoint(robot.name)
         model = load_model(ckpt_path, robot)
         _seed_everything(seed)
-        angles = generate(model, features.values)
+        angles = generate(model, features.values, robot=robot)
         raw = Trajectory.from_fps(robot.joint_names, angles, FPS)
     with clock.stage("safety"):
         dense = make_safe(robot, raw)

@@ -105,20 +105,15 @@ def flatten_feet(robot: Robot, pose: np.ndarray, iterations: int = 20) -> np.nda
     return pose
 
 
-def support_projector(robot: Robot, pose: np.ndarray) -> np.ndarray:
-    """The (J, J) map of joint deviations from ``pose`` that keeps, to first order, the right foot's
-    pose relative to the left foot and the CoM's horizontal place (see the module docstring).
-
-    Rows and columns outside the legs are the identity; the map is a projector (``P @ P == P``).
-    """
+def support_jacobians(robot: Robot, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians at ``pose`` (J,) with respect to the leg joints (``leg_mask`` order): of the right
+    foot's pose in the left foot's frame (6, L; m and rad per rad) and of the CoM's horizontal place
+    relative to the feet (2, L; m per rad)."""
     import pinocchio as pin
 
     frames = _FootFrames(robot)
     legs = np.flatnonzero(leg_mask(robot))
     pose = np.asarray(pose, dtype=np.float64)
-    projector = np.eye(robot.dof)
-    if legs.size == 0:
-        return projector
     position0, rotation0, com0 = frames.measure(pose)  # new arrays, not views into MjData
 
     def residual(a: np.ndarray) -> np.ndarray:
@@ -126,6 +121,20 @@ def support_projector(robot: Robot, pose: np.ndarray) -> np.ndarray:
         return np.concatenate([position - position0, pin.log3(rotation0.T @ rotation), com[:2] - com0[:2]])
 
     jacobian = _jacobian(residual, pose, legs)
+    return jacobian[:6], jacobian[6:]
+
+
+def support_projector(robot: Robot, pose: np.ndarray) -> np.ndarray:
+    """The (J, J) map of joint deviations from ``pose`` that keeps, to first order, the right foot's
+    pose relative to the left foot and the CoM's horizontal place (see the module docstring).
+
+    Rows and columns outside the legs are the identity; the map is a projector (``P @ P == P``).
+    """
+    legs = np.flatnonzero(leg_mask(robot))
+    projector = np.eye(robot.dof)
+    if legs.size == 0:
+        return projector
+    jacobian = np.concatenate(support_jacobians(robot, pose), axis=0)
     null = np.eye(legs.size) - np.linalg.pinv(jacobian, rcond=1e-6) @ jacobian
     projector[np.ix_(legs, legs)] = null
     return projector

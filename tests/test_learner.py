@@ -342,7 +342,7 @@ def test_checkpoint_round_trip(trained, nao, clip):
     for k, v in trainer.G.state_dict().items():
         assert torch.equal(g.state_dict()[k], v.cpu()), k
     a = generate(out / MODEL_FILE, clip.features)
-    b = generate_angles(model.generator("dancehat"), clip.features)
+    b = generate_angles(model.generator("dancehat"), clip.features, robot=nao)
     np.testing.assert_array_equal(a, b)
     assert a.shape == clip.angles.shape
     assert np.all(a >= nao.lower - 1e-6) and np.all(a <= nao.upper + 1e-6)
@@ -380,7 +380,8 @@ def test_double_support_map_and_leg_gate_start(nao, clip, tmp_path):
     from choreo.support import support_projector
 
     trainer = Trainer(nao, [clip], tmp_path, _tiny_config(pretrain_epochs=2, epochs=1, windows_per_epoch=2,
-                                                          base_fractions=(0.5,), base_margin=0.3))
+                                                          base_fractions=(0.5,), base_margin=0.3,
+                                                          gate_start_refine_steps=0))
     trainer.run()
     support = trainer.G.support.numpy().astype(np.float64)
     np.testing.assert_allclose(support, support_projector(nao, trainer.base), atol=1e-5)
@@ -646,3 +647,26 @@ def test_cli_checkpoint_for_another_robot(nao, tmp_path, capsys):
     # and an existing training is not overwritten without --force
     code = cli_main(["train", "--robot", "nao", "--data", str(tmp_path), "--out", str(ckpt_state)])
     assert code == 2 and "--force" in capsys.readouterr().err
+
+
+def test_trainer_simulates_and_imitates_the_balanced_dance(nao, clip, tmp_path):
+    """With ``balance_filter`` the dances G is trained on (L_sim and the stability term) and the ones
+    MuJoCo plays are G's output through the balance filter; the gradient reaches G as without it."""
+    cfg = _tiny_config(pretrain_epochs=1, epochs=0, base_fractions=(0.5,), balance_filter=True, leg_limit_fit=True)
+    trainer = Trainer(nao, [clip], tmp_path, cfg)
+    assert trainer.G.config.balance_filter and trainer.G.config.leg_limit_fit and trainer.balance is not None
+    outs, stab = trainer.generate_for_training()
+    with torch.no_grad():
+        plain = trainer.G(trainer.features[0])[0]
+    expected = trainer.balance.apply(plain.numpy().astype(np.float64))
+    assert np.abs(expected - plain.numpy()).max() > 1e-4  # the filter moved the legs
+    np.testing.assert_allclose(outs[0].detach().numpy(), expected, atol=1e-5)
+    np.testing.assert_allclose(stab[0].detach().numpy(), expected, atol=1e-5)
+    weight = trainer.G.head.weight
+    outs[0].pow(2).sum().backward()
+    through_filter = weight.grad.clone()
+    weight.grad = None
+    shift = torch.from_numpy(expected).float() - plain  # the filter's correction as a constant
+    (trainer.G(trainer.features[0])[0] + shift).pow(2).sum().backward()
+    np.testing.assert_allclose(weight.grad.numpy(), through_filter.numpy(), rtol=1e-4, atol=1e-6)
+    trainer.close()

@@ -102,3 +102,41 @@ def test_generator_output_stays_in_the_support_subspace(robot):
     state = {k: v for k, v in g.state_dict().items() if k != "support"}  # a checkpoint from before the map
     old = Generator.from_state(g.spec()["config"], state)
     np.testing.assert_array_equal(old.support.numpy(), np.eye(robot.dof))
+
+
+def test_leg_limit_fit_scales_the_whole_leg_deviation_into_the_limits(robot):
+    """Where the legs' projected deviation leaves the limits, ``leg_limit_fit`` shortens it (the
+    frame's leg deviation stays a multiple of ``S d``, so the feet stay planted); a joint-by-joint
+    clip instead moves the feet relative to each other."""
+    legs = leg_mask(robot)
+    base = flatten_feet(robot, robot.stand_pose)
+    projector = support_projector(robot, base)
+    rng = np.random.default_rng(0)
+    direction = np.zeros(robot.dof)
+    direction[legs] = rng.normal(size=legs.sum())
+    direction = projector @ direction
+    direction /= np.abs(direction).max()
+    T = 200
+    deviation = np.linspace(0.0, 2.0, T)[:, None] * direction  # up to 2 rad on the most moved joint
+    outs = {}
+    for fit in (False, True):
+        g = Generator(GeneratorConfig(joints=robot.dof, channels=8, leg_limit_fit=fit), robot.lower, robot.upper,
+                      base_pose=base)
+        g.set_smoothed_joints(legs)
+        g.set_support(projector)
+        pose = torch.from_numpy(base + deviation)[None].float()
+        with torch.no_grad():
+            outs[fit] = g.compose(pose, torch.ones_like(pose))[0].numpy().astype(np.float64)
+    clipped, fitted = outs[False], outs[True]
+    base = g.base_pose.numpy().astype(np.float64)
+    raw = deviation @ projector.T
+    assert np.all(fitted >= robot.lower - 1e-5) and np.all(fitted <= robot.upper + 1e-5)
+    out_frames = ((base + raw)[:, legs] > robot.upper[legs] + 1e-4).any(1) | ((base + raw)[:, legs] < robot.lower[legs] - 1e-4).any(1)
+    assert 0.1 < out_frames.mean() < 0.9  # the case is exercised
+    moving = np.abs(raw[out_frames][:, legs]) > 1e-3
+    share = np.where(moving, (fitted - base)[out_frames][:, legs] / np.where(moving, raw[out_frames][:, legs], 1.0), np.nan)
+    assert np.all(np.nanmax(share, axis=1) - np.nanmin(share, axis=1) < 1e-3)  # one factor per frame
+    assert np.all(np.nanmax(share, axis=1) < 1.0)
+    np.testing.assert_allclose(fitted[~out_frames], clipped[~out_frames], atol=1e-5)  # elsewhere nothing changes
+    worst = [max(_foot_change(robot, base, a[t]) for t in np.flatnonzero(out_frames)) for a in (clipped, fitted)]
+    assert worst[1] < 0.5 * worst[0]

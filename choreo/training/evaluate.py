@@ -76,7 +76,7 @@ def evaluate(robot: Robot, dances: list[TrainingDance], model: ModelCheckpoint |
     for d in dances:
         dances_out["direct"].append(d.angles)
         for name, g in generators.items():
-            dances_out[name].append(generate_angles(g, d.features))
+            dances_out[name].append(generate_angles(g, d.features, robot=robot))
     trajs = [Trajectory.from_fps(robot.joint_names, a) for m in METHODS for a in dances_out[m]]
     with Simulator(robot, nthread=nthread) as sim:
         results = sim.play_many(trajs)

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from choreo.balance import balance_filter_for
 from choreo.discriminator import Discriminator, DiscriminatorConfig
 from choreo.errors import CheckpointError, ChoreoError
 from choreo.features import change_tempo
@@ -81,11 +82,13 @@ class TrainConfig:
     double_support: bool = True  # G's leg motion keeps both soles planted, to first order (choreo.support)
     leg_smoothing_s: float = 0.1  # Gaussian sigma (s) on G's leg motion: -3 dB at 1.3 Hz; 0: none
     leg_filter_after_clip: bool = False  # low-pass the legs after the joint-limit clip (else before S)
-    fade_in_s: float = 0.0  # G's leg motion rises from 0 over this long at each song's start; 0: none
-    gate_start_refine_steps: int = 0  # bisections of the leg gate's start above the first share that stood
+    fade_in_s: float = 2.0  # G's leg motion rises from 0 over this long at each song's start; 0: none
+    gate_start_refine_steps: int = 3  # bisections of the leg gate's start above the first share that stood
     gate_kernel: int = 0  # 0: the gate reads the music (decoder); k > 0: a k-tap conv over G's motion (25 fps)
     stability_tempos: tuple[float, ...] = ()  # tempo factors of the stability songs (training music resampled)
     leg_target_smoothing: bool = False  # L_sim's leg targets are p^H low-passed by G's leg filter
+    leg_limit_fit: bool = True  # each frame's leg deviation scaled into the limits, not clipped joint by joint
+    balance_filter: bool = True  # G's dances pass choreo.balance.BalanceFilter (ZMP kept under the feet)
     d_lr: float = 2e-3
     window_s: float = 4.0
     ramp_s: float = 1.0
@@ -113,9 +116,10 @@ class TrainConfig:
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in fields(cls)}
         # saved before these existed: a constant pre-training rate, no gate yield, no rollback, no leg
-        # filter, no fade-in
+        # filter, no fade-in, no start bisection, the joint-by-joint clip, no balance filter
         d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False,
-             "leg_smoothing_s": 0.0, "fade_in_s": 0.0, **d}
+             "leg_smoothing_s": 0.0, "fade_in_s": 0.0, "gate_start_refine_steps": 0, "leg_limit_fit": False,
+             "balance_filter": False, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def pretrain_lr_at(self, epoch: int) -> float:
@@ -243,7 +247,8 @@ class Trainer:
         self.legs = leg_mask(robot)
         g_config = GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames,
                                    fade_in=cfg.fade_in_s * FPS, filter_after_clip=cfg.leg_filter_after_clip,
-                                   gate_kernel=cfg.gate_kernel)
+                                   gate_kernel=cfg.gate_kernel, leg_limit_fit=cfg.leg_limit_fit,
+                                   balance_filter=cfg.balance_filter and cfg.double_support)
         self.G = Generator(g_config, robot.lower, robot.upper, mean, std, init_pose=self.stand,
                            base_pose=self.stand).to(self.device)
         self.G.set_smoothed_joints(self.legs)  # a no-op filter when leg_smoothing_s is 0
@@ -294,6 +299,7 @@ class Trainer:
             if cfg.double_support:
                 self.G.set_support(support_projector(robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
+        self.balance = balance_filter_for(robot, self.G)
         self.saved_epochs = self.done_epochs
 
     def _stability_songs(self) -> list[np.ndarray]:
@@ -305,6 +311,17 @@ class Trainer:
         if tempos and self.config.human_variant_share > 0:
             raise ValueError("stability_tempos and human_variant_share exclude each other (no p^H for the songs)")
         return [change_tempo(d.features, tempos[i % len(tempos)]) for i, d in enumerate(self.dances)] if tempos else []
+
+    def _balance_shifts(self, outs: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The balance filter's correction (T_i, J) of each of G's dances (zeros without a filter),
+        as constants: added to G's output, gradients pass to G unchanged."""
+        if self.balance is None:
+            return [torch.zeros_like(o) for o in outs]
+        shifts = []
+        for out in outs:
+            angles = out.detach().cpu().numpy().astype(np.float64)
+            shifts.append(torch.from_numpy(self.balance.apply(angles) - angles).to(out.device, out.dtype))
+        return shifts
 
     def _similarity_targets(self) -> list[torch.Tensor]:
         """L_sim's targets, (T_i, J) each: p^H, its legs low-passed by G's own leg filter when
@@ -427,6 +444,10 @@ class Trainer:
             g = torch.cat(gates, dim=0)
             legs = torch.from_numpy(self.legs).to(g.device)
             self._gate_means = (float(g[:, legs].mean()) if legs.any() else math.nan, float(g[:, ~legs].mean()))
+        if self.balance is not None:  # equal in value: one filter pass serves both
+            shifts = self._balance_shifts(stab_outs)
+            sim_outs = [o + shift for o, shift in zip(sim_outs, shifts)]
+            stab_outs = [o + shift for o, shift in zip(stab_outs, shifts)]
         return sim_outs[:len(self.features)], stab_outs
 
     def pretrain_epoch(self) -> dict[str, Any]:
@@ -493,7 +514,8 @@ class Trainer:
         dance and stability song as G generates it."""
         self._set_gate(body, legs)
         with torch.no_grad():
-            dances = [self.G(f)[0].cpu().numpy().astype(np.float64) for f in self.features + self.stability_features]
+            outs = [self.G(f)[0] for f in self.features + self.stability_features]
+            dances = [(o + shift).cpu().numpy().astype(np.float64) for o, shift in zip(outs, self._balance_shifts(outs))]
         trajectories = [Trajectory.from_fps(self.robot.joint_names, a) for a in dances]
         return all(not r.fell for r in self.simulator.play_many(trajectories))
 

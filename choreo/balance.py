@@ -1,0 +1,186 @@
+"""Balance: a zero-moment-point (ZMP) filter that keeps a dance's ground reaction under the feet.
+
+The support map (:mod:`choreo.support`) keeps G's leg motion on two planted feet with the centre of
+mass (CoM) fixed over them, to first order and *statically*. A robot that moves its arms and legs
+fast also pushes on the floor: the point where the floor's reaction has no horizontal moment (the
+ZMP) leaves the CoM's vertical, and where it nears a sole's edge the robot rocks and topples. This
+module measures the ZMP of a joint trajectory and moves the CoM against it:
+
+- :func:`centroidal_motion` gives, for angles (T, J), the CoM (T, 3) and the angular momentum
+  about it (T, 3), with the left foot held where it is at a reference pose on the floor.
+- :func:`zero_moment_point` (T, 2): where the ZMP falls on the floor, from the multibody
+  formula (total mass m, CoM c, angular momentum L about it, floor at z = 0)::
+
+      p_x = c_x - c_z c''_x / (c''_z + g) - L'_y / (m (c''_z + g))
+      p_y = c_y - c_z c''_y / (c''_z + g) + L'_x / (m (c''_z + g))
+
+- :class:`BalanceFilter` shifts the CoM horizontally by ``dc(t)`` through the two leg directions
+  that move the CoM while the feet keep their relative pose. On the cart-table model a shift ``dc``
+  moves the ZMP by ``dc - tau^2 dc''`` (``tau^2 = c_z / g``), so cancelling a ZMP error ``e`` needs
+  ``dc - tau^2 dc'' = -e``, whose bounded solution is ``e`` convolved with the two-sided exponential
+  ``exp(-|t| / tau) / (2 tau)`` (the whole dance is known in advance, so the filter may look ahead).
+  It repeats this ``iterations`` times on the corrected dance.
+
+Angles are the robot's J independent joints (``robot.joint_names`` order), rad, at ``fps`` frames/s;
+positions in m in the world frame of ``robot.data_at(reference)`` (z up, floor at 0).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from choreo.robot.model import Robot
+from choreo.support import leg_mask, support_jacobians
+from choreo.trajectory import FPS
+
+GRAVITY = 9.81  # m/s^2
+_CHUNK = 2000  # frames per kinematics pass (bounded memory on long songs)
+
+
+class _Kinematics:
+    """Body centres of mass and inertial frames of ``robot`` with its left foot held fixed."""
+
+    def __init__(self, robot: Robot, reference: np.ndarray) -> None:
+        self.robot = robot
+        self.model = robot.mj_model
+        self.data = mujoco.MjData(self.model)
+        self.foot = self.model.body(robot.config.left_foot).id
+        placed = robot.data_at(reference)  # feet on the floor
+        self.foot_rotation = placed.xmat[self.foot].reshape(3, 3).copy()
+        self.foot_position = placed.xpos[self.foot].copy()
+        self.mass = self.model.body_mass[1:].copy()
+        self.inertia = self.model.body_inertia[1:].copy()
+
+    def bodies(self, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Body CoM positions (T, B, 3) m and inertial frame rotations (T, B, 3, 3) in the world."""
+        m, d = self.model, self.data
+        T, B = len(angles), m.nbody - 1
+        positions = np.empty((T, B, 3))
+        rotations = np.empty((T, B, 3, 3))
+        ctrl = self.robot.ctrl_from_angles(angles)
+        index = self.robot.qpos_index
+        for t in range(T):
+            d.qpos[:] = m.qpos0
+            d.qpos[index] = ctrl[t]
+            mujoco.mj_kinematics(m, d)
+            to_world = self.foot_rotation @ d.xmat[self.foot].reshape(3, 3).T
+            offset = self.foot_position - to_world @ d.xpos[self.foot]
+            positions[t] = d.xipos[1:] @ to_world.T + offset
+            rotations[t] = to_world @ d.ximat[1:].reshape(B, 3, 3)
+        return positions, rotations
+
+
+def _centroidal(kin: _Kinematics, angles: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    dt = 1.0 / fps
+    positions, rotations = kin.bodies(angles)
+    weights = kin.mass[None, :, None]
+    com = (weights * positions).sum(1) / kin.mass.sum()
+    if len(angles) < 2:
+        return com, np.zeros_like(com)
+    velocity = np.gradient(positions, dt, axis=0)
+    com_velocity = np.gradient(com, dt, axis=0)
+    spin = np.einsum("tbij,tbkj->tbik", np.gradient(rotations, dt, axis=0), rotations)  # R' R^T, skew
+    omega = 0.5 * np.stack([spin[..., 2, 1] - spin[..., 1, 2], spin[..., 0, 2] - spin[..., 2, 0],
+                            spin[..., 1, 0] - spin[..., 0, 1]], axis=-1)
+    own = np.einsum("tbij,bj,tbkj,tbk->ti", rotations, kin.inertia, rotations, omega)
+    orbital = (weights * np.cross(positions - com[:, None], velocity - com_velocity[:, None])).sum(1)
+    return com, orbital + own
+
+
+def centroidal_motion(robot: Robot, angles: np.ndarray, reference: np.ndarray | None = None,
+                      fps: float = FPS, _kinematics: _Kinematics | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """CoM (T, 3) m and angular momentum about the CoM (T, 3) kg m^2/s of angles (T, J) at ``fps``,
+    the left foot held where it is in ``reference`` (J,) (default: the stand pose) on the floor.
+    Velocities are central differences; long songs are done in chunks (same result)."""
+    angles = np.asarray(angles, dtype=np.float64)
+    kin = _kinematics or _Kinematics(robot, robot.stand_pose if reference is None else reference)
+    T = len(angles)
+    com, momentum = np.empty((T, 3)), np.empty((T, 3))
+    for start in range(0, T, _CHUNK):
+        stop = min(T, start + _CHUNK)
+        lo, hi = max(0, start - 1), min(T, stop + 1)  # one frame each side for the differences
+        c, L = _centroidal(kin, angles[lo:hi], fps)
+        com[start:stop], momentum[start:stop] = c[start - lo:stop - lo], L[start - lo:stop - lo]
+    return com, momentum
+
+
+def zero_moment_point(robot: Robot, angles: np.ndarray, reference: np.ndarray | None = None,
+                      fps: float = FPS, _kinematics: _Kinematics | None = None) -> np.ndarray:
+    """The ZMP (T, 2) m on the floor for angles (T, J) played with both soles planted (module
+    docstring; the left foot as in :func:`centroidal_motion`)."""
+    com, momentum = centroidal_motion(robot, angles, reference, fps, _kinematics)
+    dt = 1.0 / fps
+    if len(com) < 3:
+        return com[:, :2].copy()
+    acceleration = np.gradient(np.gradient(com, dt, axis=0), dt, axis=0)
+    torque = np.gradient(momentum, dt, axis=0)
+    mass = robot.mj_model.body_mass[1:].sum()
+    support = acceleration[:, 2] + GRAVITY
+    x = com[:, 0] - com[:, 2] * acceleration[:, 0] / support - torque[:, 1] / (mass * support)
+    y = com[:, 1] - com[:, 2] * acceleration[:, 1] / support + torque[:, 0] / (mass * support)
+    return np.stack([x, y], axis=1)
+
+
+def exponential_smoother(signal: np.ndarray, tau_frames: float) -> np.ndarray:
+    """(T, K) -> (T, K): the bounded solution ``x`` of ``x - tau^2 x'' = signal`` (tau in frames),
+    i.e. ``signal`` convolved with ``exp(-|t| / tau) / (2 tau)`` (cut at 6 tau, normalised, ends held)."""
+    signal = np.asarray(signal, dtype=np.float64)
+    half = int(np.ceil(6.0 * tau_frames))
+    kernel = np.exp(-np.abs(np.arange(-half, half + 1)) / tau_frames)
+    kernel /= kernel.sum()
+    padded = np.pad(signal, ((half, half), (0, 0)), mode="edge")
+    return np.stack([np.convolve(padded[:, k], kernel, mode="valid") for k in range(signal.shape[1])], axis=1)
+
+
+class BalanceFilter:
+    """Moves the CoM of a dance so that its ZMP stays where the reference pose's is.
+
+    Args:
+        robot: the robot (its feet named in ``robot.toml``).
+        reference: (J,) rad, the pose the dance moves about (G's base pose): its soles flat and
+            coplanar, its ZMP the target, its Jacobians the map from CoM shifts to leg angles.
+        iterations: correction passes (each measures the ZMP of the dance corrected so far).
+    """
+
+    def __init__(self, robot: Robot, reference: np.ndarray, iterations: int = 1) -> None:
+        self.robot = robot
+        self.reference = np.asarray(reference, dtype=np.float64).copy()
+        self.iterations = int(iterations)
+        self.legs = np.flatnonzero(leg_mask(robot))
+        self._kinematics = _Kinematics(robot, self.reference)
+        feet, com = support_jacobians(robot, self.reference)
+        _, singular, vt = np.linalg.svd(feet)
+        null = vt[int((singular > 1e-6 * max(1.0, singular.max(initial=0.0))).sum()):].T  # (L, k)
+        self.com_to_legs = null @ np.linalg.pinv(com @ null)  # (L, 2) rad per m of CoM shift
+        still = np.repeat(self.reference[None], 5, axis=0)
+        self.target = zero_moment_point(robot, still, _kinematics=self._kinematics)[2]
+        height = centroidal_motion(robot, still, _kinematics=self._kinematics)[0][2, 2]
+        self.tau_s = float(np.sqrt(height / GRAVITY))
+
+    def zmp(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
+        """The ZMP (T, 2) m of ``angles`` (T, J) (:func:`zero_moment_point`)."""
+        return zero_moment_point(self.robot, angles, fps=fps, _kinematics=self._kinematics)
+
+    def apply(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
+        """``angles`` (T, J) rad with the leg joints moved so that the ZMP stays at the reference's
+        (the feet's relative pose kept to first order); clipped to the joint limits."""
+        out = np.array(angles, dtype=np.float64)
+        if self.legs.size == 0 or len(out) < 3:
+            return out
+        for _ in range(self.iterations):
+            error = self.zmp(out, fps) - self.target
+            shift = exponential_smoother(-error, self.tau_s * fps)  # (T, 2) m
+            out[:, self.legs] += shift @ self.com_to_legs.T
+            np.clip(out, self.robot.lower, self.robot.upper, out=out)
+        return out
+
+
+def balance_filter_for(robot: Robot, generator: Any) -> BalanceFilter | None:
+    """The :class:`BalanceFilter` of a :class:`choreo.generator.Generator` whose config asks for one
+    (``balance_filter``), about its base pose; None otherwise or when the robot has no legs."""
+    if not getattr(generator.config, "balance_filter", False) or not leg_mask(robot).any():
+        return None
+    return BalanceFilter(robot, generator.base_pose.detach().cpu().numpy().astype(np.float64))

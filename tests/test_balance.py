@@ -1,0 +1,118 @@
+"""The balance filter (choreo.balance): the ZMP it computes is where MuJoCo's floor pushes, and
+moving the CoM against it keeps a robot standing that otherwise falls. Real MuJoCo physics."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+import torch
+
+from choreo.balance import BalanceFilter, centroidal_motion, exponential_smoother, zero_moment_point
+from choreo.errors import ChoreoError
+from choreo.generator import Generator, GeneratorConfig, generate_angles
+from choreo.robot import load_robot
+from choreo.simulation import Simulator
+from choreo.support import _FootFrames, leg_mask
+from choreo.trajectory import Trajectory
+
+
+@pytest.fixture(scope="module")
+def nao():
+    return load_robot("nao")
+
+
+def _arm_swing(robot, amplitude: float, frequency: float, seconds: float = 10.0) -> np.ndarray:
+    """(T, J) the stand pose with both shoulders pitching together (faded in over 1 s)."""
+    T = int(seconds * 100)
+    t = np.arange(T) / 100
+    angles = np.repeat(robot.stand_pose[None], T, axis=0)
+    for name in ("LShoulderPitch", "RShoulderPitch"):
+        j = robot.joint_names.index(name)
+        angles[:, j] -= amplitude * np.sin(2 * np.pi * frequency * t) * np.clip(t, 0.0, 1.0)
+    return np.clip(angles, robot.lower, robot.upper)
+
+
+def test_zmp_of_a_still_pose_is_under_its_centre_of_mass(nao):
+    still = np.repeat(nao.stand_pose[None], 20, axis=0)
+    com, momentum = centroidal_motion(nao, still)
+    np.testing.assert_allclose(momentum, 0.0, atol=1e-9)
+    np.testing.assert_allclose(zero_moment_point(nao, still), com[:, :2], atol=1e-9)
+    assert 0.15 < com[0, 2] < 0.35  # m: NAO's CoM height when standing
+
+
+def test_zmp_is_where_mujoco_floor_pushes(nao):
+    """Arms swinging at 1 Hz: the centre of pressure of MuJoCo's contact forces follows the ZMP
+    computed from the joint angles the robot reached."""
+    m, cfg = nao.mj_model, nao.config
+    commanded = Trajectory.from_fps(nao.joint_names, _arm_swing(nao, 0.5, 1.0, seconds=6.0))
+    d = nao.data_at(commanded.angles[0])
+    period = cfg.substeps * m.opt.timestep
+    matrix, offset = nao._ctrl_map
+    reached, pressure, force = [], [], np.zeros(6)
+    for tick in range(int(6.0 / period)):
+        d.ctrl[:] = nao.ctrl_from_angles(commanded.sample(np.array([tick * period])))[0]
+        for _ in range(cfg.substeps):
+            mujoco.mj_step(m, d)
+        normal, moment = 0.0, np.zeros(2)
+        for i in range(d.ncon):
+            mujoco.mj_contactForce(m, d, i, force)
+            normal += force[0]
+            moment += force[0] * d.contact[i].pos[:2]
+        pressure.append(moment / normal)
+        reached.append(np.linalg.lstsq(matrix, d.qpos[nao.qpos_index] - offset, rcond=None)[0])
+    assert d.qpos[2] > 0.8 * nao.stand_torso_height  # it stood
+    zmp = zero_moment_point(nao, np.array(reached), reference=commanded.angles[0], fps=1.0 / period)
+    pressure = np.array(pressure)
+    late = slice(len(zmp) // 5, None)
+    assert np.ptp(zmp[late, 0]) > 0.03  # the swing moves the ZMP by centimetres
+    assert np.abs(zmp[late] - pressure[late]).mean() < 0.005  # m
+    assert np.corrcoef(zmp[late, 0], pressure[late, 0])[0, 1] > 0.95
+
+
+def test_exponential_smoother_solves_the_cart_table_equation():
+    t = np.arange(3000) / 100
+    signal = np.stack([np.sin(2 * np.pi * 0.7 * t), np.cos(2 * np.pi * 1.3 * t)], axis=1)
+    tau = 17.0  # frames
+    x = exponential_smoother(signal, tau)
+    residual = x - tau ** 2 * np.gradient(np.gradient(x, axis=0), axis=0) - signal
+    assert np.abs(residual[200:-200]).max() < 0.02
+    np.testing.assert_allclose(exponential_smoother(np.ones((50, 1)), tau), 1.0)
+
+
+def test_balance_filter_keeps_a_falling_dance_standing(nao):
+    """Both arms swinging 0.8 rad at 1.5 Hz topple NAO; with its legs moving the CoM against the
+    ZMP (feet kept planted, arms untouched) it stands through the same 10 s."""
+    swing = _arm_swing(nao, 0.8, 1.5)
+    balance = BalanceFilter(nao, nao.stand_pose)
+    balanced = balance.apply(swing)
+    legs = leg_mask(nao)
+    np.testing.assert_array_equal(balanced[:, ~legs], swing[:, ~legs])
+    assert np.all(balanced >= nao.lower) and np.all(balanced <= nao.upper)
+    before = np.abs(balance.zmp(swing) - balance.target)[100:].max()
+    after = np.abs(balance.zmp(balanced) - balance.target)[100:].max()
+    assert after < 0.5 * before
+    frames = _FootFrames(nao)
+    p0, r0, _ = frames.measure(nao.stand_pose)
+    for a in balanced[::50]:
+        p, r, _ = frames.measure(a)
+        assert np.abs(p - p0).max() < 0.002 and np.abs(pin.log3(r0.T @ r)).max() < 0.01  # feet planted
+    with Simulator(nao, nthread=1) as sim:
+        raw_result, balanced_result = sim.play_many([Trajectory.from_fps(nao.joint_names, swing),
+                                                     Trajectory.from_fps(nao.joint_names, balanced)])
+    assert raw_result.fell
+    assert not balanced_result.fell
+
+
+def test_a_model_with_a_balance_filter_needs_its_robot(nao):
+    config = GeneratorConfig(joints=nao.dof, channels=8, balance_filter=True)
+    g = Generator(config, nao.lower, nao.upper, base_pose=nao.stand_pose)
+    g.set_smoothed_joints(leg_mask(nao))
+    features = torch.randn(300, 18, generator=torch.Generator().manual_seed(0)).numpy()
+    with pytest.raises(ChoreoError, match="robot"):
+        generate_angles(g, features)
+    plain = Generator(GeneratorConfig(joints=nao.dof, channels=8), nao.lower, nao.upper, base_pose=nao.stand_pose)
+    plain.load_state_dict(g.state_dict())
+    expected = BalanceFilter(nao, g.base_pose.numpy().astype(np.float64)).apply(generate_angles(plain, features))
+    np.testing.assert_allclose(generate_angles(g, features, robot=nao), expected, atol=1e-9)
