@@ -90,13 +90,7 @@ def _centroidal(kin: _Kinematics, angles: np.ndarray, fps: float) -> tuple[np.nd
     return com, orbital + own
 
 
-def centroidal_motion(robot: Robot, angles: np.ndarray, reference: np.ndarray | None = None,
-                      fps: float = FPS, _kinematics: _Kinematics | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """CoM (T, 3) m and angular momentum about the CoM (T, 3) kg m^2/s of angles (T, J) at ``fps``,
-    the left foot held where it is in ``reference`` (J,) (default: the stand pose) on the floor.
-    Velocities are central differences; long songs are done in chunks (same result)."""
-    angles = np.asarray(angles, dtype=np.float64)
-    kin = _kinematics or _Kinematics(robot, robot.stand_pose if reference is None else reference)
+def _centroidal_chunked(kin: _Kinematics, angles: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
     T = len(angles)
     com, momentum = np.empty((T, 3)), np.empty((T, 3))
     for start in range(0, T, _CHUNK):
@@ -107,21 +101,38 @@ def centroidal_motion(robot: Robot, angles: np.ndarray, reference: np.ndarray | 
     return com, momentum
 
 
-def zero_moment_point(robot: Robot, angles: np.ndarray, reference: np.ndarray | None = None,
-                      fps: float = FPS, _kinematics: _Kinematics | None = None) -> np.ndarray:
-    """The ZMP (T, 2) m on the floor for angles (T, J) played with both soles planted (module
-    docstring; the left foot as in :func:`centroidal_motion`)."""
-    com, momentum = centroidal_motion(robot, angles, reference, fps, _kinematics)
-    dt = 1.0 / fps
+def _zmp(kin: _Kinematics, angles: np.ndarray, fps: float) -> np.ndarray:
+    com, momentum = _centroidal_chunked(kin, angles, fps)
     if len(com) < 3:
         return com[:, :2].copy()
+    dt = 1.0 / fps
     acceleration = np.gradient(np.gradient(com, dt, axis=0), dt, axis=0)
     torque = np.gradient(momentum, dt, axis=0)
-    mass = robot.mj_model.body_mass[1:].sum()
+    mass = kin.mass.sum()
     support = acceleration[:, 2] + GRAVITY
     x = com[:, 0] - com[:, 2] * acceleration[:, 0] / support - torque[:, 1] / (mass * support)
     y = com[:, 1] - com[:, 2] * acceleration[:, 1] / support + torque[:, 0] / (mass * support)
     return np.stack([x, y], axis=1)
+
+
+def _reference(robot: Robot, reference: np.ndarray | None) -> np.ndarray:
+    return robot.stand_pose if reference is None else np.asarray(reference, dtype=np.float64)
+
+
+def centroidal_motion(robot: Robot, angles: np.ndarray, reference: np.ndarray | None = None,
+                      fps: float = FPS) -> tuple[np.ndarray, np.ndarray]:
+    """CoM (T, 3) m and angular momentum about the CoM (T, 3) kg m^2/s of angles (T, J) at ``fps``,
+    the left foot held where it is in ``reference`` (J,) (default: the stand pose) on the floor.
+    Velocities are central differences; long songs are done in chunks (same result)."""
+    kin = _Kinematics(robot, _reference(robot, reference))
+    return _centroidal_chunked(kin, np.asarray(angles, dtype=np.float64), fps)
+
+
+def zero_moment_point(robot: Robot, angles: np.ndarray, reference: np.ndarray | None = None,
+                      fps: float = FPS) -> np.ndarray:
+    """The ZMP (T, 2) m on the floor for angles (T, J) played with both soles planted (module
+    docstring; the left foot as in :func:`centroidal_motion`)."""
+    return _zmp(_Kinematics(robot, _reference(robot, reference)), np.asarray(angles, dtype=np.float64), fps)
 
 
 def exponential_smoother(signal: np.ndarray, tau_frames: float) -> np.ndarray:
@@ -156,13 +167,13 @@ class BalanceFilter:
         null = vt[int((singular > 1e-6 * max(1.0, singular.max(initial=0.0))).sum()):].T  # (L, k)
         self.com_to_legs = null @ np.linalg.pinv(com @ null)  # (L, 2) rad per m of CoM shift
         still = np.repeat(self.reference[None], 5, axis=0)
-        self.target = zero_moment_point(robot, still, _kinematics=self._kinematics)[2]
-        height = centroidal_motion(robot, still, _kinematics=self._kinematics)[0][2, 2]
+        self.target = _zmp(self._kinematics, still, FPS)[2]
+        height = _centroidal_chunked(self._kinematics, still, FPS)[0][2, 2]
         self.tau_s = float(np.sqrt(height / GRAVITY))
 
     def zmp(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
         """The ZMP (T, 2) m of ``angles`` (T, J) (:func:`zero_moment_point`)."""
-        return zero_moment_point(self.robot, angles, fps=fps, _kinematics=self._kinematics)
+        return _zmp(self._kinematics, np.asarray(angles, dtype=np.float64), fps)
 
     def apply(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
         """``angles`` (T, J) rad with the leg joints moved so that the ZMP stays at the reference's

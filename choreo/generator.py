@@ -46,6 +46,7 @@ class GeneratorConfig:
     filter_after_clip: bool = False  # low-pass the legs after the clip (True since 2026-12-13), else before S
     gate_kernel: int = 0  # 0: the gate reads the decoder (music); k > 0: a k-tap conv over G's own motion
     leg_limit_fit: bool = False  # scale each frame's leg deviation into the limits instead of clipping each joint
+    leg_limit_margin: float = 0.0  # rad the fit keeps from each leg limit (a straight knee is a singularity)
     balance_filter: bool = False  # G's dances go through choreo.balance.BalanceFilter (needs the robot)
 
     def to_dict(self) -> dict[str, Any]:
@@ -200,14 +201,15 @@ class Generator(nn.Module):
         return self.place(deviation, start_frame)
 
     def place(self, deviation: torch.Tensor, start_frame: int = 0, base: torch.Tensor | None = None,
-              support: torch.Tensor | None = None) -> torch.Tensor:
+              support: torch.Tensor | None = None, fade: bool = True) -> torch.Tensor:
         """Angles (B, T, J) in ``deviation``'s dtype for a deviation (B, T, J) rad from ``base`` (J,),
         faded in, low-passed, mapped by ``support`` (J, J) and clipped in :meth:`compose`'s order;
-        ``base`` and ``support`` default to G's own (another pair serves checks made outside G)."""
+        ``base`` and ``support`` default to G's own (another pair serves checks made outside G);
+        ``fade=False`` leaves out the legs' fade-in."""
         dtype = deviation.dtype
         base = (self.base_pose if base is None else base).to(dtype)
         support = (self.support if support is None else support).to(dtype)
-        if self.config.fade_in > 0:
+        if fade and self.config.fade_in > 0:
             deviation = deviation * self._fade_factors(start_frame, deviation.shape[1], dtype)
         if not self.config.filter_after_clip:
             deviation = self.smooth(deviation)
@@ -222,7 +224,8 @@ class Generator(nn.Module):
         inside every leg joint's limits; 1 elsewhere. Scaling the frame's whole leg deviation keeps
         it in the support map's null space, where a joint-by-joint clip tilts a planted foot."""
         dtype = deviation.dtype
-        room = torch.where(deviation > 0, self.upper.to(dtype) - base, base - self.lower.to(dtype))
+        margin = self.config.leg_limit_margin
+        room = torch.where(deviation > 0, self.upper.to(dtype) - margin - base, base - self.lower.to(dtype) - margin)
         legs = self.smoothed.to(dtype) > 0.5
         ratio = torch.where(legs & (deviation.abs() > 1e-9), room.clamp(min=0.0) / deviation.abs().clamp(min=1e-9),
                             torch.full_like(deviation, math.inf))

@@ -339,14 +339,15 @@ class Trainer:
 
     def _legs_as_g_moves(self, base: np.ndarray, support: np.ndarray, deviation: np.ndarray) -> np.ndarray:
         """Angles (T, J) float64 for a deviation (T, J) from ``base`` treated as G treats its own
-        (:meth:`Generator.place`: faded in, low-passed, mapped by ``support``, clipped)."""
+        (:meth:`Generator.place`: low-passed, mapped by ``support``, fitted, clipped), but not faded in."""
         device = self.G.smoothed.device
 
         def tensor(a: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.asarray(a, dtype=np.float64)).to(device)
 
         with torch.no_grad():
-            return self.G.place(tensor(deviation)[None], base=tensor(base), support=tensor(support))[0].cpu().numpy()
+            return self.G.place(tensor(deviation)[None], base=tensor(base), support=tensor(support),
+                                fade=False)[0].cpu().numpy()
 
     def _gate_parameters(self) -> list[torch.nn.Parameter]:
         """The amplitude gate's weight and bias (empty without a gate)."""
@@ -358,10 +359,10 @@ class Trainer:
 
         ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
         every training dance with its legs at that pose plus ``base_margin`` of the human leg
-        motion (faded in, through the support map when ``double_support``, and low-passed, as G's
-        is; the rest of the body dancing p^H); 0 (the stand pose) if none does. A base nearer the human
-        posture lowers the MSE floor; a margin leaves the gate room to open (docs/training.md,
-        *The training loop*).
+        motion (through the support map when ``double_support``, low-passed and fitted as G's is,
+        but not faded in: the start from rest is part of the test; the rest of the body dancing p^H);
+        0 (the stand pose) if none does. A base nearer the human posture lowers the MSE floor; a
+        margin leaves the gate room to open (docs/training.md, *The training loop*).
         """
         median = np.median(np.concatenate([d.angles for d in self.dances], axis=0), axis=0)
         names = self.robot.joint_names
