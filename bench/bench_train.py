@@ -4,6 +4,7 @@ Usage::
 
     python bench/bench_train.py --robot nao [--epochs 300] [--pretrain-epochs 400] [--threads 2]
                                 [--out DIR] [--seed 0] [--dances DANCE_C_2,DANCE_R_3,...] [--crop S]
+                                [--channels 128] [--smooth-leg-targets]
 
 Trains on the Rumba and Cha-cha sequences of the shared Tang 2018 set (the paper's genres;
 ``--dances`` picks others), then evaluates Table II on the same dances. Prints, and writes as
@@ -40,6 +41,8 @@ def main() -> None:
     ap.add_argument("--pretrain-epochs", type=int, default=None)
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--channels", type=int, default=None, help="G's width (default: TrainConfig's)")
+    ap.add_argument("--smooth-leg-targets", action="store_true", help="TrainConfig.leg_target_smoothing")
     ap.add_argument("--out", type=Path, default=None, help="checkpoint folder (default: a temporary one)")
     ap.add_argument("--dances", default=None, help="comma-separated sequence names (default: all DANCE_R_*/DANCE_C_*)")
     ap.add_argument("--crop", type=float, default=None,
@@ -68,6 +71,9 @@ def main() -> None:
     config = TrainConfig(seed=args.seed)
     if args.pretrain_epochs is not None:
         config.pretrain_epochs = args.pretrain_epochs
+    if args.channels is not None:
+        config.channels = args.channels
+    config.leg_target_smoothing = args.smooth_leg_targets
     trainer = Trainer(robot, dances, out, config=config, epochs=args.epochs, threads=args.threads)
     first_stable: dict = {}
 

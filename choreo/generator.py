@@ -192,7 +192,10 @@ class Generator(nn.Module):
         frames (frame ``t`` of ``pose`` is frame ``start_frame + t`` of the song; none by default)
         and ``smooth`` low-passes the deviation (a Gaussian of ``config.leg_smoothing`` frames;
         none by default); the support map ``S`` (:meth:`set_support`; identity by default) keeps
-        the part the robot can do on two planted feet; the result is clipped to the joint limits.
+        the part the robot can do on two planted feet; with ``config.leg_limit_fit`` each frame's leg
+        deviation is then scaled into the limits whole (:meth:`_leg_fit`); the result is clipped to
+        the joint limits. ``config.balance_filter`` acts outside G, on the whole dance
+        (:func:`generate_angles`).
 
         With ``config.filter_after_clip`` the low-pass comes last,
         ``smooth(clip(base + S (fade * gate * (pose - base))))``, which keeps the legs inside the
