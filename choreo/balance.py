@@ -40,6 +40,19 @@ GRAVITY = 9.81  # m/s^2
 _CHUNK = 2000  # frames per kinematics pass (bounded memory on long songs)
 
 
+def _level(rotation: np.ndarray) -> np.ndarray:
+    """``rotation`` (3, 3) turned by the least rotation that makes its z axis vertical."""
+    z = rotation[:, 2]
+    axis = np.cross(z, [0.0, 0.0, 1.0])
+    sine, cosine = np.linalg.norm(axis), float(z[2])
+    if sine < 1e-12:
+        return rotation.copy()
+    k = axis / sine
+    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    turn = np.eye(3) + sine * skew + (1.0 - cosine) * skew @ skew
+    return turn @ rotation
+
+
 class _Kinematics:
     """Body centres of mass and inertial frames of ``robot`` with its left foot held fixed."""
 
@@ -48,8 +61,8 @@ class _Kinematics:
         self.model = robot.mj_model
         self.data = mujoco.MjData(self.model)
         self.foot = self.model.body(robot.config.left_foot).id
-        placed = robot.data_at(reference)  # feet on the floor
-        self.foot_rotation = placed.xmat[self.foot].reshape(3, 3).copy()
+        placed = robot.data_at(reference)  # feet on the floor, the root upright
+        self.foot_rotation = _level(placed.xmat[self.foot].reshape(3, 3))  # as the robot rests: sole flat
         self.foot_position = placed.xpos[self.foot].copy()
         self.mass = self.model.body_mass[1:].copy()
         self.inertia = self.model.body_inertia[1:].copy()

@@ -116,3 +116,37 @@ def test_a_model_with_a_balance_filter_needs_its_robot(nao):
     plain.load_state_dict(g.state_dict())
     expected = BalanceFilter(nao, g.base_pose.numpy().astype(np.float64)).apply(generate_angles(plain, features))
     np.testing.assert_allclose(generate_angles(g, features, robot=nao), expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["nao", "op2"])
+def test_zmp_frame_is_the_resting_robots(name):
+    """A leaning pose (stand + 3/4 of the way to the human dancers' median, soles coplanar) tips
+    onto its soles when it is put down; the filter's frame is the settled one, so the ZMP of the
+    still pose is where MuJoCo's floor pushes once the robot rests (relative to the left foot)."""
+    from choreo.support import flatten_feet
+
+    robot = load_robot(name)
+    lean = robot.stand_pose.copy()
+    legs = leg_mask(robot)
+    lean[legs] += 0.25 * np.sign(robot.stand_pose[legs] + 1e-9) * np.minimum(0.4, robot.upper[legs] - robot.stand_pose[legs])
+    lean = flatten_feet(robot, np.clip(lean, robot.lower, robot.upper))
+    balance = BalanceFilter(robot, lean)
+    m = robot.mj_model
+    d = robot.data_at(lean)
+    d.ctrl[:] = robot.ctrl_from_angles(lean)
+    foot = m.body(robot.config.left_foot).id
+    tipped = np.degrees(np.arccos(np.clip(d.xmat[foot].reshape(3, 3)[2, 2], -1, 1)))
+    assert tipped > 2.0  # put down with its torso upright, the pose is not on its soles
+    for _ in range(int(2.0 / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+    force, normal, moment = np.zeros(6), 0.0, np.zeros(2)
+    for i in range(d.ncon):
+        mujoco.mj_contactForce(m, d, i, force)
+        normal += force[0]
+        moment += force[0] * d.contact[i].pos[:2]
+    rotation = d.xmat[foot].reshape(3, 3)
+    assert rotation[2, 2] > np.cos(np.radians(1.0))  # it rests on its sole
+    measured = rotation.T[:2, :2] @ (moment / normal - d.xpos[foot][:2])
+    kin = balance._kinematics
+    computed = kin.foot_rotation.T[:2, :2] @ (balance.target - kin.foot_position[:2])
+    np.testing.assert_allclose(computed, measured, atol=0.006)
