@@ -42,15 +42,14 @@ _CHUNK = 2000  # frames per kinematics pass (bounded memory on long songs)
 
 def _level(rotation: np.ndarray) -> np.ndarray:
     """``rotation`` (3, 3) turned by the least rotation that makes its z axis vertical."""
+    import pinocchio as pin  # imported where used, as elsewhere in choreo (start-up time)
+
     z = rotation[:, 2]
     axis = np.cross(z, [0.0, 0.0, 1.0])
-    sine, cosine = np.linalg.norm(axis), float(z[2])
+    sine = np.linalg.norm(axis)
     if sine < 1e-12:
         return rotation.copy()
-    k = axis / sine
-    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    turn = np.eye(3) + sine * skew + (1.0 - cosine) * skew @ skew
-    return turn @ rotation
+    return pin.exp3(axis / sine * np.arctan2(sine, z[2])) @ rotation
 
 
 class _Kinematics:
