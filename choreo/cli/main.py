@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 import click
+import typer
 
 from choreo.cli import robots as _robots  # noqa: F401  (registers commands)
 from choreo.cli import features as _features  # noqa: F401
@@ -18,12 +19,18 @@ from choreo.cli.app import app, state
 from choreo.errors import ChoreoError
 
 
+# typer >= 0.26 vendors click (typer._click): catch its classes as well as click's
+_EXIT = tuple({click.exceptions.Exit, typer.Exit})
+_ABORT = tuple({click.exceptions.Abort, typer.Abort})
+_USAGE = tuple({click.ClickException} | {c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException"})
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; ``ChoreoError`` becomes ``error: ...`` on stderr and its exit code."""
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     try:
-        code = app(args=args, standalone_mode=False)
+        code = app(args=args, prog_name="choreo", standalone_mode=False)
         if code == 130:  # typer turns Ctrl-C into Exit(130) and, not standalone, returns the code
             sys.stderr.write("error: interrupted\n")
             return 130
@@ -32,15 +39,17 @@ def main(argv: list[str] | None = None) -> int:
             raise
         sys.stderr.write(f"error: {_one_line(str(exc))}\n")
         return exc.exit_code
-    except click.exceptions.Exit as exc:
+    except _EXIT as exc:
         return exc.exit_code
-    except click.exceptions.Abort:
+    except _ABORT:
         sys.stderr.write("error: interrupted\n")
         return 130
-    except click.ClickException as exc:
+    except _USAGE as exc:
         if debug:
             raise
-        sys.stderr.write(f"error: {_one_line(exc.format_message())}; see 'choreo --help'\n")
+        ctx = getattr(exc, "ctx", None)
+        command = getattr(ctx, "command_path", "") or "choreo"
+        sys.stderr.write(f"error: {_one_line(exc.format_message()).rstrip('.')}; see '{command} --help'\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("error: interrupted\n")
