@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from choreo.robot.model import Robot
-from choreo.support import leg_mask, support_jacobians
+from choreo.support import leg_mask, plant_feet, support_jacobians
 from choreo.trajectory import FPS
 
 GRAVITY = 9.81  # m/s^2
@@ -199,6 +199,45 @@ class BalanceFilter:
             out[:, self.legs] += shift @ self.com_to_legs.T
             np.clip(out, self.robot.lower, self.robot.upper, out=out)
         return out
+
+
+class DanceStabilizer:
+    """The stages a generated dance passes outside G, in order: :func:`choreo.support.plant_feet`
+    (both soles exactly where ``reference`` has them, the CoM over them) and the
+    :class:`BalanceFilter` (the ZMP kept there while the dance moves).
+
+    Args:
+        robot: the robot (its feet named in ``robot.toml``).
+        reference: (J,) rad, G's base pose.
+        plant: whether to plant the feet exactly.
+        balance: whether to run the ZMP filter.
+    """
+
+    def __init__(self, robot: Robot, reference: np.ndarray, plant: bool = True, balance: bool = True) -> None:
+        self.robot = robot
+        self.reference = np.asarray(reference, dtype=np.float64).copy()
+        self.plant = plant
+        self.balance = BalanceFilter(robot, self.reference) if balance else None
+
+    def apply(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
+        """``angles`` (T, J) rad after the stages, inside the joint limits."""
+        out = np.asarray(angles, dtype=np.float64)
+        if self.plant:
+            out = plant_feet(self.robot, out, self.reference)
+        if self.balance is not None:
+            out = self.balance.apply(out, fps)
+        return out
+
+
+def stabilizer_for(robot: Robot, generator: Any) -> DanceStabilizer | None:
+    """The :class:`DanceStabilizer` that a :class:`choreo.generator.Generator`'s config asks for
+    (``plant_feet``, ``balance_filter``), about its base pose; None when it asks for neither or the
+    robot has no legs."""
+    plant = bool(getattr(generator.config, "plant_feet", False))
+    balance = bool(getattr(generator.config, "balance_filter", False))
+    if not (plant or balance) or not leg_mask(robot).any():
+        return None
+    return DanceStabilizer(robot, generator.base_pose.detach().cpu().numpy().astype(np.float64), plant, balance)
 
 
 def balance_filter_for(robot: Robot, generator: Any) -> BalanceFilter | None:

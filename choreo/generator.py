@@ -48,6 +48,7 @@ class GeneratorConfig:
     leg_limit_fit: bool = False  # scale each frame's leg deviation into the limits instead of clipping each joint
     leg_limit_margin: float = 0.0  # rad the fit keeps from each leg limit (a straight knee is a singularity)
     balance_filter: bool = False  # G's dances go through choreo.balance.BalanceFilter (needs the robot)
+    plant_feet: bool = False  # before the filter, choreo.support.plant_feet makes the double support exact
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -194,8 +195,8 @@ class Generator(nn.Module):
         none by default); the support map ``S`` (:meth:`set_support`; identity by default) keeps
         the part the robot can do on two planted feet; with ``config.leg_limit_fit`` each frame's leg
         deviation is then scaled into the limits whole (:meth:`_leg_fit`); the result is clipped to
-        the joint limits. ``config.balance_filter`` acts outside G, on the whole dance
-        (:func:`generate_angles`).
+        the joint limits. ``config.plant_feet`` and ``config.balance_filter`` act outside G, on the
+        whole dance (:func:`generate_angles`).
 
         With ``config.filter_after_clip`` the low-pass comes last,
         ``smooth(clip(base + S (fade * gate * (pose - base))))``, which keeps the legs inside the
@@ -317,8 +318,9 @@ def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 
 
     The song is cut into chunks of ``chunk_frames`` frames (rounded to the stride), each computed
     with :attr:`Generator.context_frames` of music on both sides, so the result equals one pass.
-    A model whose config has ``balance_filter`` needs its ``robot`` (:class:`choreo.robot.Robot`):
-    the whole dance then goes through :class:`choreo.balance.BalanceFilter`.
+    A model whose config has ``plant_feet`` or ``balance_filter`` needs its ``robot``
+    (:class:`choreo.robot.Robot`): the whole dance then goes through
+    :class:`choreo.balance.DanceStabilizer` (exact double support, then the ZMP filter).
     """
     features = np.asarray(features, dtype=np.float32)
     if features.ndim != 2 or features.shape[1] != model.config.feature_dim:
@@ -349,13 +351,13 @@ def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 
                 out[start:stop] = y.double().cpu().numpy()
     finally:
         model.train(was_training)
-    if model.config.balance_filter:
-        from choreo.balance import balance_filter_for
+    if model.config.balance_filter or model.config.plant_feet:
+        from choreo.balance import stabilizer_for
 
         if robot is None:
             raise ChoreoError("this model balances its dances with the robot's kinematics; pass the robot")
-        balance = balance_filter_for(robot, model)
-        out = balance.apply(out) if balance is not None else out
+        stabilizer = stabilizer_for(robot, model)
+        out = stabilizer.apply(out) if stabilizer is not None else out
     return out
 
 
@@ -377,7 +379,7 @@ def generate(checkpoint_or_model: Generator | str | Path | Any, features: np.nda
         if not isinstance(ckpt, ModelCheckpoint):
             ckpt = load_model(Path(checkpoint_or_model))
         model = ckpt.generator(which)
-        if robot is None and model.config.balance_filter:
+        if robot is None and (model.config.balance_filter or model.config.plant_feet):
             from choreo.robot import load_robot
 
             robot = load_robot(ckpt.robot)

@@ -138,3 +138,113 @@ def support_projector(robot: Robot, pose: np.ndarray) -> np.ndarray:
     null = np.eye(legs.size) - np.linalg.pinv(jacobian, rcond=1e-6) @ jacobian
     projector[np.ix_(legs, legs)] = null
     return projector
+
+
+class _PlantedFeet:
+    """The double-support constraint of a whole dance: residuals and Jacobians from MuJoCo.
+
+    The residual (T, R) of angles (T, J) is the right foot's position (3,) m and rotation error
+    (3,) rad in the left foot's frame, then with ``com`` the CoM's horizontal place (2,) m, minus
+    their values at ``reference``; the Jacobian (T, R, L) is with respect to the leg joints.
+    """
+
+    def __init__(self, robot: Robot, reference: np.ndarray, com: bool) -> None:
+        self.frames = _FootFrames(robot)
+        self.com = com
+        self.legs = np.flatnonzero(leg_mask(robot))
+        m = robot.mj_model
+        matrix, _ = robot._ctrl_map  # actuator targets = angles @ matrix.T + offset
+        dofs = np.array([m.jnt_dofadr[m.actuator_trnid[a, 0]] for a in range(m.nu)])
+        dof_from_angles = np.zeros((m.nv, robot.dof))
+        dof_from_angles[dofs] = matrix
+        self.dof_from_angles = dof_from_angles[:, self.legs]  # (nv, L)
+        self.position0, self.rotation0, self.com0 = self.frames.measure(np.asarray(reference, np.float64))
+
+    def evaluate(self, angles: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """Residuals (T, R) and, if asked, Jacobians (T, R, L) of angles (T, J)."""
+        import pinocchio as pin
+
+        f, m, d = self.frames, self.frames.model, self.frames.data
+        T = len(angles)
+        ctrl = f.robot.ctrl_from_angles(angles)
+        left_pos, right_pos, com = np.empty((T, 3)), np.empty((T, 3)), np.empty((T, 3))
+        left_rot, right_rot = np.empty((T, 3, 3)), np.empty((T, 3, 3))
+        jac = np.zeros((5 if self.com else 4, T, 3, m.nv))  # v_left, w_left, v_right, w_right, v_com
+        d.qpos[:] = m.qpos0
+        qpos, index, xpos, xmat, subtree_com = d.qpos, f.qpos_index, d.xpos, d.xmat, d.subtree_com
+        left, right = f.left, f.right
+        for t in range(T):
+            qpos[index] = ctrl[t]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            left_pos[t], right_pos[t], com[t] = xpos[left], xpos[right], subtree_com[0]
+            left_rot[t].flat, right_rot[t].flat = xmat[left], xmat[right]
+            if jacobian:
+                mujoco.mj_jacBody(m, d, jac[0, t], jac[1, t], f.left)
+                mujoco.mj_jacBody(m, d, jac[2, t], jac[3, t], f.right)
+                if self.com:
+                    mujoco.mj_jacSubtreeCom(m, d, jac[4, t], 0)
+        to_left = left_rot.transpose(0, 2, 1)
+        between = right_pos - left_pos
+        relative = to_left @ right_rot  # the right foot's rotation in the left foot's frame
+        error_rotation = self.rotation0.T @ relative
+        residual = [np.einsum("tij,tj->ti", to_left, between) - self.position0,
+                    np.stack([pin.log3(r) for r in error_rotation])]
+        centre = com - 0.5 * (left_pos + right_pos)
+        if self.com:
+            residual.append(np.einsum("tij,tj->ti", to_left, centre)[:, :2] - self.com0[:2])
+        residual = np.concatenate(residual, axis=1)
+        if not jacobian:
+            return residual, None
+        j = jac @ self.dof_from_angles  # (parts, T, 3, L)
+        v_left, w_left, v_right, w_right = j[0], j[1], j[2], j[3]
+        rows = [to_left @ (v_right - v_left + np.cross(between[:, :, None], w_left, axis=1)),
+                np.stack([pin.Jlog3(r) for r in error_rotation]) @ relative.transpose(0, 2, 1) @ to_left @ (w_right - w_left)]
+        if self.com:
+            rows.append((to_left @ (j[4] - 0.5 * (v_left + v_right) + np.cross(centre[:, :, None], w_left, axis=1)))[:, :2])
+        return residual, np.concatenate(rows, axis=1)
+
+
+def _damped_pinv(jacobian: np.ndarray, damping: float = 1e-8) -> np.ndarray:
+    """(..., R, L) -> (..., L, R): ``J^T (J J^T + damping I)^-1``, defined where J loses rank (a straight knee)."""
+    jjt = jacobian @ np.swapaxes(jacobian, -1, -2)
+    eye = np.eye(jjt.shape[-1])
+    return np.swapaxes(np.linalg.solve(jjt + damping * eye, jacobian), -1, -2)
+
+
+def plant_feet(robot: Robot, angles: np.ndarray, reference: np.ndarray, com: bool = True,
+               iterations: int = 3) -> np.ndarray:
+    """Angles (T, J) rad with each frame's leg joints moved to the nearest configuration (least
+    squares in joint space) at which the right foot's pose relative to the left foot -- and, with
+    ``com``, the CoM's horizontal place relative to the feet -- are exactly those of ``reference``
+    (J,). :func:`support_projector` does this to first order about ``reference``; far from it (a
+    knee bent 0.5 rad more) its error reaches 2 cm and 4 deg, and the robot rocks on a sole's edge.
+
+    Each iteration is a Gauss-Newton step on the constraint plus, but for the last, the projection
+    of the remaining distance to the input onto the constraint's tangent space; a joint at a limit
+    that a step pushes outwards is held there (joints stay inside their limits).
+    """
+    angles = np.asarray(angles, dtype=np.float64)
+    out = np.clip(angles.copy(), robot.lower, robot.upper)
+    constraint = _PlantedFeet(robot, reference, com)
+    legs = constraint.legs
+    if legs.size == 0 or len(out) == 0:
+        return out
+    lower, upper = robot.lower[legs], robot.upper[legs]
+    target = out[:, legs].copy()
+    for k in range(iterations):
+        residual, jacobian = constraint.evaluate(out)
+        q = out[:, legs]
+        pull = target - q if k < iterations - 1 else np.zeros_like(q)
+        free = np.ones_like(q, dtype=bool)
+        for _ in range(3):
+            masked = jacobian * free[:, None, :]
+            pinv = _damped_pinv(masked)
+            tangent = pull - np.einsum("tlr,trk,tk->tl", pinv, masked, pull)
+            step = free * tangent - np.einsum("tlr,tr->tl", pinv, residual)
+            pinned = free & (((q <= lower) & (step < 0)) | ((q >= upper) & (step > 0)))
+            if not pinned.any():
+                break
+            free &= ~pinned
+        out[:, legs] = np.clip(q + step, lower, upper)
+    return out

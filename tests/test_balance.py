@@ -9,12 +9,12 @@ import pinocchio as pin
 import pytest
 import torch
 
-from choreo.balance import BalanceFilter, centroidal_motion, exponential_smoother, zero_moment_point
+from choreo.balance import BalanceFilter, DanceStabilizer, centroidal_motion, exponential_smoother, zero_moment_point
 from choreo.errors import ChoreoError
 from choreo.generator import Generator, GeneratorConfig, generate_angles
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
-from choreo.support import _FootFrames, leg_mask
+from choreo.support import _FootFrames, leg_mask, plant_feet
 from choreo.trajectory import Trajectory
 
 
@@ -116,6 +116,26 @@ def test_a_model_with_a_balance_filter_needs_its_robot(nao):
     plain.load_state_dict(g.state_dict())
     expected = BalanceFilter(nao, g.base_pose.numpy().astype(np.float64)).apply(generate_angles(plain, features))
     np.testing.assert_allclose(generate_angles(g, features, robot=nao), expected, atol=1e-9)
+
+
+def test_a_model_that_plants_its_feet_plants_them_before_the_filter(nao):
+    config = GeneratorConfig(joints=nao.dof, channels=8, balance_filter=True, plant_feet=True)
+    g = Generator(config, nao.lower, nao.upper, base_pose=nao.stand_pose)
+    g.set_smoothed_joints(leg_mask(nao))
+    with torch.no_grad():
+        g.head.weight.mul_(5.0)  # legs far enough from the base for the planting to matter
+    features = torch.randn(300, 18, generator=torch.Generator().manual_seed(1)).numpy()
+    with pytest.raises(ChoreoError, match="robot"):
+        generate_angles(g, features)
+    plain = Generator(GeneratorConfig(joints=nao.dof, channels=8), nao.lower, nao.upper, base_pose=nao.stand_pose)
+    plain.load_state_dict(g.state_dict())
+    raw = generate_angles(plain, features)
+    base = g.base_pose.numpy().astype(np.float64)
+    planted = plant_feet(nao, raw, base)
+    assert np.abs(planted - raw).max() > 1e-4  # the case is exercised
+    expected = BalanceFilter(nao, base).apply(planted)
+    np.testing.assert_allclose(generate_angles(g, features, robot=nao), expected, atol=1e-9)
+    np.testing.assert_allclose(DanceStabilizer(nao, base, plant=True, balance=False).apply(raw), planted, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", ["nao", "op2"])

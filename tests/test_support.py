@@ -10,7 +10,7 @@ import torch
 from choreo.generator import Generator, GeneratorConfig
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
-from choreo.support import _FootFrames, flatten_feet, leg_mask, support_projector
+from choreo.support import _FootFrames, _PlantedFeet, flatten_feet, leg_mask, plant_feet, support_projector
 from choreo.trajectory import Trajectory
 
 
@@ -140,3 +140,60 @@ def test_leg_limit_fit_scales_the_whole_leg_deviation_into_the_limits(robot):
     np.testing.assert_allclose(fitted[~out_frames], clipped[~out_frames], atol=1e-5)  # elsewhere nothing changes
     worst = [max(_foot_change(robot, base, a[t]) for t in np.flatnonzero(out_frames)) for a in (clipped, fitted)]
     assert worst[1] < 0.5 * worst[0]
+
+
+def _large_leg_motion(robot, amplitude: float, seconds: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+    """The stand pose plus every leg joint swinging ``amplitude`` rad at 0.5 Hz (random phases,
+    ramped in over 1 s), mapped by the support projector: (base (J,), angles (T, J))."""
+    base = robot.stand_pose
+    legs = leg_mask(robot)
+    t = np.arange(int(seconds * 100) + 1)[:, None] / 100.0
+    phase = np.random.default_rng(0).uniform(0.0, 2 * np.pi, robot.dof)
+    deviation = np.where(legs, amplitude * np.sin(np.pi * t + phase) * np.minimum(t, 1.0), 0.0)
+    return base, np.clip(base + deviation @ support_projector(robot, base).T, robot.lower, robot.upper)
+
+
+def test_planted_feet_jacobian_matches_finite_differences(robot):
+    base, angles = _large_leg_motion(robot, 0.5)
+    constraint = _PlantedFeet(robot, base, com=True)
+    pose = angles[150]
+    residual, jacobian = constraint.evaluate(pose[None])
+    numeric = []
+    for j in constraint.legs:
+        up, down = pose.copy(), pose.copy()
+        up[j] += 1e-6
+        down[j] -= 1e-6
+        numeric.append((constraint.evaluate(up[None], jacobian=False)[0] - constraint.evaluate(down[None], jacobian=False)[0])[0] / 2e-6)
+    np.testing.assert_allclose(jacobian[0], np.stack(numeric, axis=1), atol=1e-6)
+    assert np.abs(constraint.evaluate(base[None])[0]).max() < 1e-12
+
+
+def test_plant_feet_makes_the_double_support_exact(robot):
+    """Half a radian on every leg joint: the first-order map leaves the feet millimetres off (OP2: centimetres);
+    planted, the right foot's pose relative to the left and the CoM are the base's, to 1e-6."""
+    base, angles = _large_leg_motion(robot, 0.5)
+    planted = plant_feet(robot, angles, base)
+    legs = leg_mask(robot)
+    linear_error = max(_foot_change(robot, base, a) for a in angles[::20])
+    planted_error = max(_foot_change(robot, base, a) for a in planted[::20])
+    assert linear_error > 0.002
+    assert planted_error < 1e-6
+    np.testing.assert_array_equal(planted[:, ~legs], angles[:, ~legs])
+    assert np.all(planted >= robot.lower) and np.all(planted <= robot.upper)
+    assert np.abs(planted - angles).max() < 0.5  # a correction, not another dance
+    feasible = plant_feet(robot, planted, base)  # the nearest feasible pose of a feasible pose is itself
+    np.testing.assert_allclose(feasible, planted, atol=1e-6)
+
+
+def test_a_projected_motion_that_falls_stands_once_planted():
+    """OP2 swinging its legs 0.5 rad through the first-order map rocks onto a sole's edge and falls
+    in MuJoCo; with the feet planted exactly it stands through the same 4 s."""
+    op2 = load_robot("op2")
+    base, angles = _large_leg_motion(op2, 0.5)
+    planted = plant_feet(op2, angles, base)
+    with Simulator(op2, nthread=1) as sim:
+        linear_result, planted_result = sim.play_many([Trajectory.from_fps(op2.joint_names, angles),
+                                                       Trajectory.from_fps(op2.joint_names, planted)])
+    assert linear_result.fell
+    assert not planted_result.fell
+    assert np.std(planted[:, leg_mask(op2)] - base[leg_mask(op2)]) > 0.1  # the legs still dance

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from choreo.balance import balance_filter_for
+from choreo.balance import stabilizer_for
 from choreo.discriminator import Discriminator, DiscriminatorConfig
 from choreo.errors import CheckpointError, ChoreoError
 from choreo.features import change_tempo
@@ -89,6 +89,7 @@ class TrainConfig:
     leg_target_smoothing: bool = False  # L_sim's leg targets are p^H low-passed by G's leg filter
     leg_limit_fit: bool = True  # each frame's leg deviation scaled into the limits, not clipped joint by joint
     balance_filter: bool = True  # G's dances pass choreo.balance.BalanceFilter (ZMP kept under the feet)
+    plant_feet: bool = True  # and before it choreo.support.plant_feet (the double support made exact)
     d_lr: float = 2e-3
     window_s: float = 4.0
     ramp_s: float = 1.0
@@ -116,10 +117,10 @@ class TrainConfig:
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in fields(cls)}
         # saved before these existed: a constant pre-training rate, no gate yield, no rollback, no leg
-        # filter, no fade-in, no start bisection, the joint-by-joint clip, no balance filter
+        # filter, no fade-in, no start bisection, the joint-by-joint clip, no balance filter, feet not planted
         d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False,
              "leg_smoothing_s": 0.0, "fade_in_s": 0.0, "gate_start_refine_steps": 0, "leg_limit_fit": False,
-             "balance_filter": False, **d}
+             "balance_filter": False, "plant_feet": False, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def pretrain_lr_at(self, epoch: int) -> float:
@@ -248,7 +249,8 @@ class Trainer:
         g_config = GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames,
                                    fade_in=cfg.fade_in_s * FPS, filter_after_clip=cfg.leg_filter_after_clip,
                                    gate_kernel=cfg.gate_kernel, leg_limit_fit=cfg.leg_limit_fit,
-                                   balance_filter=cfg.balance_filter and cfg.double_support)
+                                   balance_filter=cfg.balance_filter and cfg.double_support,
+                                   plant_feet=cfg.plant_feet and cfg.double_support)
         self.G = Generator(g_config, robot.lower, robot.upper, mean, std, init_pose=self.stand,
                            base_pose=self.stand).to(self.device)
         self.G.set_smoothed_joints(self.legs)  # a no-op filter when leg_smoothing_s is 0
@@ -299,7 +301,7 @@ class Trainer:
             if cfg.double_support:
                 self.G.set_support(support_projector(robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
-        self.balance = balance_filter_for(robot, self.G)
+        self.balance = stabilizer_for(robot, self.G)
         self.saved_epochs = self.done_epochs
 
     def _stability_songs(self) -> list[np.ndarray]:
@@ -313,8 +315,9 @@ class Trainer:
         return [change_tempo(d.features, tempos[i % len(tempos)]) for i, d in enumerate(self.dances)] if tempos else []
 
     def _balance_shifts(self, outs: list[torch.Tensor]) -> list[torch.Tensor]:
-        """The balance filter's correction (T_i, J) of each of G's dances (zeros without a filter),
-        as constants: added to G's output, gradients pass to G unchanged."""
+        """The correction (T_i, J) of each of G's dances by the stages outside G (the feet planted,
+        the balance filter; zeros without them), as constants: added to G's output, gradients pass
+        to G unchanged."""
         if self.balance is None:
             return [torch.zeros_like(o) for o in outs]
         shifts = []
