@@ -213,7 +213,7 @@ def _damped_pinv(jacobian: np.ndarray, damping: float = 1e-8) -> np.ndarray:
 
 
 def plant_feet(robot: Robot, angles: np.ndarray, reference: np.ndarray, com: bool = True,
-               iterations: int = 3) -> np.ndarray:
+               iterations: int = 3, stride: int = 1) -> np.ndarray:
     """Angles (T, J) rad with each frame's leg joints moved to the nearest configuration (least
     squares in joint space) at which the right foot's pose relative to the left foot -- and, with
     ``com``, the CoM's horizontal place relative to the feet -- are exactly those of ``reference``
@@ -223,13 +223,25 @@ def plant_feet(robot: Robot, angles: np.ndarray, reference: np.ndarray, com: boo
     Each iteration is a Gauss-Newton step on the constraint plus, but for the last, the projection
     of the remaining distance to the input onto the constraint's tangent space; a joint at a limit
     that a step pushes outwards is held there (joints stay inside their limits).
+
+    With ``stride`` k > 1 only every k-th frame (and the last) is solved, and the correction of the
+    legs is interpolated linearly in between: k times faster, and on a smooth dance nearly as
+    exact (G's own output is linear between its 25 fps frames).
     """
     angles = np.asarray(angles, dtype=np.float64)
     out = np.clip(angles.copy(), robot.lower, robot.upper)
-    constraint = _PlantedFeet(robot, reference, com)
-    legs = constraint.legs
+    legs = np.flatnonzero(leg_mask(robot))
     if legs.size == 0 or len(out) == 0:
         return out
+    if stride > 1 and len(out) > stride:
+        keys = np.unique(np.r_[np.arange(0, len(out), stride), len(out) - 1])
+        correction = plant_feet(robot, out[keys], reference, com, iterations)[:, legs] - out[keys][:, legs]
+        frames = np.arange(len(out))
+        for k, j in enumerate(legs):
+            out[:, j] += np.interp(frames, keys, correction[:, k])
+        np.clip(out, robot.lower, robot.upper, out=out)
+        return out
+    constraint = _PlantedFeet(robot, reference, com)
     lower, upper = robot.lower[legs], robot.upper[legs]
     target = out[:, legs].copy()
     for k in range(iterations):

@@ -131,7 +131,7 @@ def test_a_model_that_plants_its_feet_plants_them_before_the_filter(nao):
     plain.load_state_dict(g.state_dict())
     raw = generate_angles(plain, features)
     base = g.base_pose.numpy().astype(np.float64)
-    planted = plant_feet(nao, raw, base)
+    planted = plant_feet(nao, raw, base, stride=4)
     assert np.abs(planted - raw).max() > 1e-4  # the case is exercised
     expected = BalanceFilter(nao, base).apply(planted)
     np.testing.assert_allclose(generate_angles(g, features, robot=nao), expected, atol=1e-9)

@@ -183,6 +183,9 @@ def test_plant_feet_makes_the_double_support_exact(robot):
     assert np.abs(planted - angles).max() < 0.5  # a correction, not another dance
     feasible = plant_feet(robot, planted, base)  # the nearest feasible pose of a feasible pose is itself
     np.testing.assert_allclose(feasible, planted, atol=1e-6)
+    strided = plant_feet(robot, angles, base, stride=4)  # every 4th frame solved, the rest interpolated
+    assert max(_foot_change(robot, base, a) for a in strided[1::7]) < 0.001
+    np.testing.assert_allclose(strided[::4], planted[::4], atol=1e-9)
 
 
 def test_a_projected_motion_that_falls_stands_once_planted():
