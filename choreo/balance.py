@@ -71,18 +71,21 @@ class _Kinematics:
         m, d = self.model, self.data
         T, B = len(angles), m.nbody - 1
         positions = np.empty((T, B, 3))
-        rotations = np.empty((T, B, 3, 3))
+        rotations = np.empty((T, B, 9))
+        foot_rotation = np.empty((T, 9))
+        foot_position = np.empty((T, 3))
         ctrl = self.robot.ctrl_from_angles(angles)
         index = self.robot.qpos_index
-        for t in range(T):
-            d.qpos[:] = m.qpos0
+        d.qpos[:] = m.qpos0
+        for t in range(T):  # only MuJoCo and copies in the loop; the frame change is batched below
             d.qpos[index] = ctrl[t]
             mujoco.mj_kinematics(m, d)
-            to_world = self.foot_rotation @ d.xmat[self.foot].reshape(3, 3).T
-            offset = self.foot_position - to_world @ d.xpos[self.foot]
-            positions[t] = d.xipos[1:] @ to_world.T + offset
-            rotations[t] = to_world @ d.ximat[1:].reshape(B, 3, 3)
-        return positions, rotations
+            positions[t], rotations[t] = d.xipos[1:], d.ximat[1:]
+            foot_rotation[t], foot_position[t] = d.xmat[self.foot], d.xpos[self.foot]
+        to_world = self.foot_rotation @ foot_rotation.reshape(T, 3, 3).transpose(0, 2, 1)  # (T, 3, 3)
+        offset = self.foot_position - np.einsum("tij,tj->ti", to_world, foot_position)
+        positions = positions @ to_world.transpose(0, 2, 1) + offset[:, None]
+        return positions, to_world[:, None] @ rotations.reshape(T, B, 3, 3)
 
 
 def _centroidal(kin: _Kinematics, angles: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -94,10 +97,12 @@ def _centroidal(kin: _Kinematics, angles: np.ndarray, fps: float) -> tuple[np.nd
         return com, np.zeros_like(com)
     velocity = np.gradient(positions, dt, axis=0)
     com_velocity = np.gradient(com, dt, axis=0)
-    spin = np.einsum("tbij,tbkj->tbik", np.gradient(rotations, dt, axis=0), rotations)  # R' R^T, skew
+    transposed = rotations.swapaxes(-1, -2)
+    spin = np.gradient(rotations, dt, axis=0) @ transposed  # R' R^T, skew
     omega = 0.5 * np.stack([spin[..., 2, 1] - spin[..., 1, 2], spin[..., 0, 2] - spin[..., 2, 0],
                             spin[..., 1, 0] - spin[..., 0, 1]], axis=-1)
-    own = np.einsum("tbij,bj,tbkj,tbk->ti", rotations, kin.inertia, rotations, omega)
+    body_omega = (transposed @ omega[..., None])[..., 0]  # R^T w, the body frame, where inertia is diagonal
+    own = (rotations @ (kin.inertia * body_omega)[..., None])[..., 0].sum(1)  # R I R^T w, summed
     orbital = (weights * np.cross(positions - com[:, None], velocity - com_velocity[:, None])).sum(1)
     return com, orbital + own
 
