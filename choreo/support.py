@@ -13,12 +13,16 @@ or the CoM sideways:
   projector onto the null space of the 8 x L Jacobian of (the right foot's pose in the left foot's
   frame, 6; the CoM's horizontal position relative to the feet, 2). A leg deviation ``d`` from the
   pose becomes ``P d``: to first order the feet keep their relative pose and the CoM its place.
+- :func:`plant_feet` makes that exact: each frame's legs go to the nearest configuration at which
+  the feet's relative pose and the CoM are the reference's (far from the reference, the first-order
+  map's error reaches centimetres).
 
 Angles are the robot's J independent joints (``robot.joint_names`` order), rad; coupled joints
 follow their source. Forward kinematics is MuJoCo's (``mj_kinematics``, ``mj_comPos``) with the
-root fixed, rotation errors Pinocchio's ``log3``, and Jacobians are central finite differences. The arms' effect on the CoM is left
-out on purpose: compensating it with the legs made the projected dances fall far more often
-(docs/training.md, *Double support*).
+root fixed, rotation errors Pinocchio's ``log3``; the projector's Jacobians are central finite
+differences, :func:`plant_feet`'s MuJoCo's analytic ``mj_jacBody`` and ``mj_jacSubtreeCom``.
+The arms' effect on the CoM is left out on purpose: compensating it with the legs made the
+projected dances fall far more often (docs/training.md, *Double support*).
 """
 
 from __future__ import annotations
@@ -153,10 +157,9 @@ class _PlantedFeet:
         self.com = com
         self.legs = np.flatnonzero(leg_mask(robot))
         m = robot.mj_model
-        matrix, _ = robot._ctrl_map  # actuator targets = angles @ matrix.T + offset
         dofs = np.array([m.jnt_dofadr[m.actuator_trnid[a, 0]] for a in range(m.nu)])
         dof_from_angles = np.zeros((m.nv, robot.dof))
-        dof_from_angles[dofs] = matrix
+        dof_from_angles[dofs] = robot.ctrl_jacobian
         self.dof_from_angles = dof_from_angles[:, self.legs]  # (nv, L)
         self.position0, self.rotation0, self.com0 = self.frames.measure(np.asarray(reference, np.float64))
 

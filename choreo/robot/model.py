@@ -98,6 +98,11 @@ class Robot:
         matrix, offset = self._ctrl_map
         return np.asarray(angles) @ matrix.T + offset
 
+    @property
+    def ctrl_jacobian(self) -> np.ndarray:
+        """(nu, J): d(actuator targets) / d(joint angles) (``ctrl_from_angles`` is affine)."""
+        return self._ctrl_map[0]
+
     @cached_property
     def qpos_index(self) -> np.ndarray:
         """``qpos`` address of each actuated joint, in actuator order (nu,)."""
