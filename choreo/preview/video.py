@@ -112,20 +112,22 @@ class VideoEncoder:
         import cv2  # imported here, before any file exists: 0.1 s of start-up that only videos need
 
         self._stack = contextlib.ExitStack()
-        tmp = self._stack.enter_context(atomic_path(self.path, suffix=".mp4"))
-        self._log = self._stack.enter_context(tempfile.TemporaryFile())
-        if self.convert:
-            # one thread: OpenCV's pool threads spin between frames, which cost more CPU than the
-            # 0.6 ms conversion and slowed the whole preview by 10-20 % on 2 cores
-            self._stack.callback(cv2.setNumThreads, cv2.getNumThreads())
-            cv2.setNumThreads(1)
-        try:
-            self._proc = subprocess.Popen(self.command(tmp), stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                                          stderr=self._log, start_new_session=True)  # Ctrl-C reaches us only
-        except OSError as exc:
-            error = RenderError(f"cannot start ffmpeg: {exc}")
-            self._abort(error)
-            raise error from None
+        try:  # whatever stops the start (Ctrl-C too: __exit__ will not run) removes the temporary file
+            tmp = self._stack.enter_context(atomic_path(self.path, suffix=".mp4"))
+            self._log = self._stack.enter_context(tempfile.TemporaryFile())
+            if self.convert:
+                # one thread: OpenCV's pool threads spin between frames, which cost more CPU than the
+                # 0.6 ms conversion and slowed the whole preview by 10-20 % on 2 cores
+                self._stack.callback(cv2.setNumThreads, cv2.getNumThreads())
+                cv2.setNumThreads(1)
+            try:
+                self._proc = subprocess.Popen(self.command(tmp), stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                              stderr=self._log, start_new_session=True)  # Ctrl-C reaches us only
+            except OSError as exc:
+                raise RenderError(f"cannot start ffmpeg: {exc}") from None
+        except BaseException as exc:
+            self._abort(exc)
+            raise
         return self
 
     def write(self, frame: np.ndarray) -> None:
