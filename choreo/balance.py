@@ -242,16 +242,8 @@ def stabilizer_for(robot: Robot, generator: Any) -> DanceStabilizer | None:
     """The :class:`DanceStabilizer` that a :class:`choreo.generator.Generator`'s config asks for
     (``plant_feet``, ``balance_filter``), about its base pose; None when it asks for neither or the
     robot has no legs."""
-    plant = bool(getattr(generator.config, "plant_feet", False))
-    balance = bool(getattr(generator.config, "balance_filter", False))
-    if not (plant or balance) or not leg_mask(robot).any():
+    config = generator.config
+    if not config.stabilized or not leg_mask(robot).any():
         return None
-    return DanceStabilizer(robot, generator.base_pose.detach().cpu().numpy().astype(np.float64), plant, balance)
-
-
-def balance_filter_for(robot: Robot, generator: Any) -> BalanceFilter | None:
-    """The :class:`BalanceFilter` of a :class:`choreo.generator.Generator` whose config asks for one
-    (``balance_filter``), about its base pose; None otherwise or when the robot has no legs."""
-    if not getattr(generator.config, "balance_filter", False) or not leg_mask(robot).any():
-        return None
-    return BalanceFilter(robot, generator.base_pose.detach().cpu().numpy().astype(np.float64))
+    return DanceStabilizer(robot, generator.base_pose.detach().cpu().numpy().astype(np.float64),
+                           plant=config.plant_feet, balance=config.balance_filter)

@@ -50,6 +50,11 @@ class GeneratorConfig:
     balance_filter: bool = False  # G's dances go through choreo.balance.BalanceFilter (needs the robot)
     plant_feet: bool = False  # before the filter, choreo.support.plant_feet makes the double support exact
 
+    @property
+    def stabilized(self) -> bool:
+        """Whether stages outside G act on its dances (``plant_feet``, ``balance_filter``): they need the robot."""
+        return self.plant_feet or self.balance_filter
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["encoder_dilations"] = list(self.encoder_dilations)
@@ -351,7 +356,7 @@ def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 
                 out[start:stop] = y.double().cpu().numpy()
     finally:
         model.train(was_training)
-    if model.config.balance_filter or model.config.plant_feet:
+    if model.config.stabilized:
         from choreo.balance import stabilizer_for
 
         if robot is None:
@@ -379,7 +384,7 @@ def generate(checkpoint_or_model: Generator | str | Path | Any, features: np.nda
         if not isinstance(ckpt, ModelCheckpoint):
             ckpt = load_model(Path(checkpoint_or_model))
         model = ckpt.generator(which)
-        if robot is None and (model.config.balance_filter or model.config.plant_feet):
+        if robot is None and model.config.stabilized:
             from choreo.robot import load_robot
 
             robot = load_robot(ckpt.robot)

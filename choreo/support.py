@@ -19,8 +19,9 @@ or the CoM sideways:
 
 Angles are the robot's J independent joints (``robot.joint_names`` order), rad; coupled joints
 follow their source. Forward kinematics is MuJoCo's (``mj_kinematics``, ``mj_comPos``) with the
-root fixed, rotation errors Pinocchio's ``log3``; the projector's Jacobians are central finite
-differences, :func:`plant_feet`'s MuJoCo's analytic ``mj_jacBody`` and ``mj_jacSubtreeCom``.
+root fixed, rotation errors Pinocchio's ``log3``; the Jacobians of the projector and of
+:func:`plant_feet` are MuJoCo's analytic ``mj_jacBody`` and ``mj_jacSubtreeCom`` (those of
+:func:`flatten_feet`, central finite differences).
 The arms' effect on the CoM is left out on purpose: compensating it with the legs made the
 projected dances fall far more often (docs/training.md, *Double support*).
 """
@@ -112,19 +113,9 @@ def flatten_feet(robot: Robot, pose: np.ndarray, iterations: int = 20) -> np.nda
 def support_jacobians(robot: Robot, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Jacobians at ``pose`` (J,) with respect to the leg joints (``leg_mask`` order): of the right
     foot's pose in the left foot's frame (6, L; m and rad per rad) and of the CoM's horizontal place
-    relative to the feet (2, L; m per rad)."""
-    import pinocchio as pin
-
-    frames = _FootFrames(robot)
-    legs = np.flatnonzero(leg_mask(robot))
+    relative to the feet (2, L; m per rad). Analytic (:class:`_PlantedFeet` about ``pose`` itself)."""
     pose = np.asarray(pose, dtype=np.float64)
-    position0, rotation0, com0 = frames.measure(pose)  # new arrays, not views into MjData
-
-    def residual(a: np.ndarray) -> np.ndarray:
-        position, rotation, com = frames.measure(a)
-        return np.concatenate([position - position0, pin.log3(rotation0.T @ rotation), com[:2] - com0[:2]])
-
-    jacobian = _jacobian(residual, pose, legs)
+    jacobian = _PlantedFeet(robot, pose, com=True).evaluate(pose[None])[1][0]
     return jacobian[:6], jacobian[6:]
 
 

@@ -654,11 +654,11 @@ def test_trainer_simulates_and_imitates_the_balanced_dance(nao, clip, tmp_path):
     MuJoCo plays are G's output through the balance filter; the gradient reaches G as without it."""
     cfg = _tiny_config(pretrain_epochs=1, epochs=0, base_fractions=(0.5,), balance_filter=True, leg_limit_fit=True)
     trainer = Trainer(nao, [clip], tmp_path, cfg)
-    assert trainer.G.config.balance_filter and trainer.G.config.leg_limit_fit and trainer.balance is not None
+    assert trainer.G.config.balance_filter and trainer.G.config.leg_limit_fit and trainer.stabilizer is not None
     outs, stab = trainer.generate_for_training()
     with torch.no_grad():
         plain = trainer.G(trainer.features[0])[0]
-    expected = trainer.balance.apply(plain.numpy().astype(np.float64))
+    expected = trainer.stabilizer.apply(plain.numpy().astype(np.float64))
     assert np.abs(expected - plain.numpy()).max() > 1e-4  # the filter moved the legs
     np.testing.assert_allclose(outs[0].detach().numpy(), expected, atol=1e-5)
     np.testing.assert_allclose(stab[0].detach().numpy(), expected, atol=1e-5)

@@ -301,7 +301,7 @@ class Trainer:
             if cfg.double_support:
                 self.G.set_support(support_projector(robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
-        self.balance = stabilizer_for(robot, self.G)
+        self.stabilizer = stabilizer_for(robot, self.G)
         self.saved_epochs = self.done_epochs
 
     def _stability_songs(self) -> list[np.ndarray]:
@@ -314,16 +314,16 @@ class Trainer:
             raise ValueError("stability_tempos and human_variant_share exclude each other (no p^H for the songs)")
         return [change_tempo(d.features, tempos[i % len(tempos)]) for i, d in enumerate(self.dances)] if tempos else []
 
-    def _balance_shifts(self, outs: list[torch.Tensor]) -> list[torch.Tensor]:
+    def _stabilizer_shifts(self, outs: list[torch.Tensor]) -> list[torch.Tensor]:
         """The correction (T_i, J) of each of G's dances by the stages outside G (the feet planted,
         the balance filter; zeros without them), as constants: added to G's output, gradients pass
         to G unchanged."""
-        if self.balance is None:
+        if self.stabilizer is None:
             return [torch.zeros_like(o) for o in outs]
         shifts = []
         for out in outs:
             angles = out.detach().cpu().numpy().astype(np.float64)
-            shifts.append(torch.from_numpy(self.balance.apply(angles) - angles).to(out.device, out.dtype))
+            shifts.append(torch.from_numpy(self.stabilizer.apply(angles) - angles).to(out.device, out.dtype))
         return shifts
 
     def _similarity_targets(self) -> list[torch.Tensor]:
@@ -448,8 +448,8 @@ class Trainer:
             g = torch.cat(gates, dim=0)
             legs = torch.from_numpy(self.legs).to(g.device)
             self._gate_means = (float(g[:, legs].mean()) if legs.any() else math.nan, float(g[:, ~legs].mean()))
-        if self.balance is not None:  # equal in value: one filter pass serves both
-            shifts = self._balance_shifts(stab_outs)
+        if self.stabilizer is not None:  # equal in value: one pass of the stages serves both
+            shifts = self._stabilizer_shifts(stab_outs)
             sim_outs = [o + shift for o, shift in zip(sim_outs, shifts)]
             stab_outs = [o + shift for o, shift in zip(stab_outs, shifts)]
         return sim_outs[:len(self.features)], stab_outs
@@ -519,7 +519,7 @@ class Trainer:
         self._set_gate(body, legs)
         with torch.no_grad():
             outs = [self.G(f)[0] for f in self.features + self.stability_features]
-            dances = [(o + shift).cpu().numpy().astype(np.float64) for o, shift in zip(outs, self._balance_shifts(outs))]
+            dances = [(o + shift).cpu().numpy().astype(np.float64) for o, shift in zip(outs, self._stabilizer_shifts(outs))]
         trajectories = [Trajectory.from_fps(self.robot.joint_names, a) for a in dances]
         return all(not r.fell for r in self.simulator.play_many(trajectories))
 
