@@ -48,7 +48,7 @@ def main() -> None:
     from choreo.support import leg_mask, plant_feet, support_jacobians
     from choreo.training.checkpoint import load_model
     from choreo.training.data import load_many
-    from choreo.training.evaluate import default_checkpoint
+    from choreo.training.checkpoint import default_checkpoint
     from choreo.trajectory import Trajectory
 
     robot = load_robot(args.robot)

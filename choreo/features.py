@@ -27,7 +27,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-import scipy.signal
 import soxr
 
 from choreo.audio import ANALYSIS_SR, MIN_DURATION_S, SILENCE_PEAK, audio_hash, load_audio
@@ -349,7 +348,8 @@ def track_beats(onset: np.ndarray, fps: float, tempo_bpm: float, tightness: floa
         cumulative[frames] = local[frames] + np.where(linked, best_score, 0.0)
         backlink[frames] = np.where(linked, candidates[np.arange(len(frames)), best], -1)
 
-    peaks = scipy.signal.argrelmax(cumulative)[0]  # interior local maxima: the last frame is never a beat by default
+    inner = cumulative[1:-1]  # interior strict local maxima: the last frame is never a beat by default
+    peaks = np.flatnonzero((inner > cumulative[:-2]) & (inner > cumulative[2:])) + 1
     if len(peaks) == 0:
         return np.zeros(0, np.int64)
     strong = peaks[cumulative[peaks] >= 0.5 * np.median(cumulative[peaks])]
@@ -440,6 +440,8 @@ def tempogram_at(onset: np.ndarray, lags: list[float], window: float) -> np.ndar
     period; -1 is perfect anti-correlation. This is ``librosa.feature.tempogram`` (autocorrelation
     tempogram) with the local mean removed, read at a few lags only, in O(T) memory.
     """
+    import scipy.signal  # imported where used: 1.3 s with scipy 1.17, and a cached song needs none
+
     o = np.asarray(onset, np.float64)
     width = int(np.clip(round(window), 8, max(8, len(o) - 1)))
     hann = scipy.signal.windows.hann(width, sym=False)
@@ -457,6 +459,8 @@ def tempogram_at(onset: np.ndarray, lags: list[float], window: float) -> np.ndar
 
 def _windowed_autocorr(o: np.ndarray, lag: int, hann: np.ndarray) -> np.ndarray:
     """(T,) sum_k w[k] w[k+lag] o[t-c+k] o[t-c+k+lag] / sum_k w[k] w[k+lag], c = len(w) // 2."""
+    import scipy.signal
+
     width = len(hann)
     if lag >= width:
         return np.zeros_like(o)

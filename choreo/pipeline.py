@@ -100,8 +100,7 @@ def make_dance(
     still falls after repair, unless ``force`` (then it is written and marked unverified).
     """
     from choreo.generator import generate
-    from choreo.training.checkpoint import load_model
-    from choreo.training.evaluate import default_checkpoint
+    from choreo.training.checkpoint import default_checkpoint, load_model
 
     say = progress or (lambda _msg: None)
     clock = _Stopwatch()

@@ -21,7 +21,7 @@ writes a file: it returns a list of problems, empty when the dance is safe.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -413,8 +413,11 @@ def _limit_dynamics(ref: np.ndarray, dt: float, limits: SafetyLimits) -> np.ndar
     """Track ``ref`` (T, J) forwards and backwards within the bounds and average the two runs."""
     if ref.shape[0] < 2:
         return ref.copy()
-    forward = _track(ref, dt, limits)
-    backward = _track(ref[::-1], dt, limits)[::-1]
+    J = ref.shape[1]
+    both = replace(limits, lower=np.tile(limits.lower, 2), upper=np.tile(limits.upper, 2),
+                   velocity=np.tile(limits.velocity, 2), acceleration=np.tile(limits.acceleration, 2))
+    tracked = _track(np.concatenate([ref, ref[::-1]], axis=1), dt, both)  # the two runs side by side: one loop
+    forward, backward = tracked[:, :J], tracked[::-1, J:]
     return np.clip(0.5 * (forward + backward), limits.lower, limits.upper)
 
 
@@ -438,14 +441,18 @@ def _track(ref: np.ndarray, dt: float, limits: SafetyLimits) -> np.ndarray:
     q = ref[0].copy()
     v = np.zeros(J)
     out[0] = q
-    for k in range(T - 1):
+    step = amax * dt
+    braking = 2.0 * soft  # the correction's braking curve sqrt(2 soft |e|)
+    bounds = np.concatenate([hi, -lo])  # stopping distances are bounds - [q, -q]
+    decel2 = np.tile(soft, 2)
+    sign = np.concatenate([np.ones(J), -np.ones(J)])
+    for k in range(T - 1):  # the fewest numpy calls per frame: this loop is the stage's cost
         e = ref[k] - q
         mag = np.abs(e)
-        wanted = ref_velocity[k] + np.sign(e) * np.minimum(mag / dt, np.sqrt(2.0 * soft * mag))
-        up = np.minimum(vmax, _stopping_speed(hi - q, dt, soft))
-        down = np.maximum(-vmax, -_stopping_speed(q - lo, dt, soft))
-        wanted = np.minimum(np.maximum(wanted, down), up)
-        v = v + np.clip(wanted - v, -amax * dt, amax * dt)
+        wanted = ref_velocity[k] + np.copysign(np.minimum(mag / dt, np.sqrt(braking * mag)), e)
+        room = _stopping_speed(bounds - sign * np.concatenate([q, q]), dt, decel2)
+        wanted = np.minimum(np.maximum(wanted, np.maximum(-vmax, -room[J:])), np.minimum(vmax, room[:J]))
+        v = v + np.clip(wanted - v, -step, step)
         q = q + v * dt
         out[k + 1] = q
     return out

@@ -28,7 +28,7 @@ from choreo.errors import ChoreoError, ExportError, OutputExistsError, SafetyErr
 from choreo.export import FORMATS, format_for, plan_export, read_dance, write_dance
 from choreo.export import op2 as op2fmt
 from choreo.export.keyframes import (DEFAULT_TOLERANCE_RAD, Keyframes, evaluate_keyframes, fit_error,
-                                     keyframes_to_trajectory)
+                                     fit_keyframes, key_grid, keyframes_to_trajectory)
 from choreo.export.naoqi import read_naoqi
 from choreo.robot.config import parse_config
 from choreo.robot.model import Robot
@@ -314,6 +314,59 @@ def test_op2_fit_error_within_tolerance_on_slow_smooth_dances(op2: Robot, seed: 
     dense = smooth_dance(op2, 8.0, seed, amplitude, frequency)
     plan = plan_export(op2, dense, "op2")
     assert plan.fit_error_rad <= DEFAULT_TOLERANCE_RAD + 2e-3  # + quantisation (0.0015 rad)
+
+
+def _split_by_split(dense: Trajectory, period_s: float, tol: float, min_gap: int, max_gap: int | None,
+                    shared: bool) -> list[np.ndarray]:
+    """Douglas-Peucker one segment at a time, as its definition reads: the key times per joint."""
+    grid = key_grid(dense.duration_s, period_s)
+    values = dense.sample(grid)
+    t, v = dense.times, dense.angles
+    groups = [list(range(v.shape[1]))] if shared else [[j] for j in range(v.shape[1])]
+    out = [None] * v.shape[1]
+    for cols in groups:
+        keep = {0, grid.size - 1}
+
+        def split(i: int, j: int) -> None:
+            if j - i < 2 * min_gap:
+                return
+            if max_gap is not None and j - i > max_gap:
+                k = i + (j - i) // 2
+            else:
+                inside = (t > grid[i]) & (t < grid[j])
+                if not inside.any():
+                    return
+                w = ((t[inside] - grid[i]) / (grid[j] - grid[i]))[:, None]
+                err = np.abs(v[inside][:, cols] - (values[i, cols] * (1 - w) + values[j, cols] * w)).max(axis=1)
+                if err.max() <= tol:
+                    return
+                k = min(max(int(np.rint((t[inside][np.argmax(err)] - grid[0]) / period_s)), i + min_gap), j - min_gap)
+            keep.add(k)
+            split(i, k)
+            split(k, j)
+
+        split(0, grid.size - 1)
+        for c in cols:
+            out[c] = grid[sorted(keep)]
+    return out
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), frames=st.integers(2, 400), joints=st.integers(1, 4),
+       period=st.sampled_from([0.01, 0.02, 0.04]), tol=st.sampled_from([1e-3, 1e-2, 5e-2]),
+       min_gap=st.integers(1, 3), max_gap=st.sampled_from([None, 8, 30]), shared=st.booleans())
+def test_key_fitting_matches_segment_by_segment_douglas_peucker(seed: int, frames: int, joints: int, period: float,
+                                                                tol: float, min_gap: int, max_gap: int | None,
+                                                                shared: bool) -> None:
+    """The fitter tests every open segment of every joint at once; the keys are those of the recursion."""
+    angles = np.cumsum(np.random.default_rng(seed).normal(0.0, 0.05, (frames, joints)), axis=0)
+    dense = Trajectory.from_fps([f"j{i}" for i in range(joints)], angles)
+    max_gap = None if max_gap is None else max(max_gap, 2 * min_gap)
+    keys = fit_keyframes(dense, angles[0], period_s=period, tolerance_rad=tol, min_gap_s=min_gap * period,
+                         max_gap_s=None if max_gap is None else max_gap * period, shared_times=shared)
+    expected = _split_by_split(dense, period, tol, min_gap, max_gap, shared)
+    for got, want in zip(keys.times, expected):
+        np.testing.assert_allclose(got, want, atol=1e-12)
 
 
 def test_keys_are_sparse_and_fit_a_long_dance(nao: Robot, op2: Robot) -> None:

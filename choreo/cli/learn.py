@@ -136,9 +136,9 @@ def evaluate_command(
     from rich.table import Table
 
     from choreo.robot import load_robot
-    from choreo.training.checkpoint import load_model
+    from choreo.training.checkpoint import default_checkpoint, load_model
     from choreo.training.data import load_many
-    from choreo.training.evaluate import METHODS, default_checkpoint, evaluate
+    from choreo.training.evaluate import METHODS, evaluate
 
     bot = load_robot(robot)
     model = load_model(checkpoint if checkpoint is not None else default_checkpoint(bot.name), bot)

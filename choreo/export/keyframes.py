@@ -131,14 +131,12 @@ def fit_keyframes(
     max_gap = None if max_gap_s is None else max(2 * min_gap, int(math.floor(max_gap_s / period_s + _EPS)))
     lo_idx = np.searchsorted(dense_t, grid, side="right")
     hi_idx = np.searchsorted(dense_t, grid, side="left")
-    columns = [list(range(dense.angles.shape[1]))] if shared_times else [[j] for j in range(dense.angles.shape[1])]
-    times, angles = [None] * dense.angles.shape[1], [None] * dense.angles.shape[1]
-    for cols in columns:
-        chosen = _douglas_peucker(grid, values[:, cols], dense_t, dense_v[:, cols], lo_idx, hi_idx,
-                                  tolerance_rad, min_gap, max_gap)
-        for c in cols:
-            times[c] = grid[chosen]
-            angles[c] = values[chosen, c]
+    keep = _douglas_peucker(grid, values, dense_t, dense_v, lo_idx, hi_idx, tolerance_rad, min_gap, max_gap,
+                            shared_times)
+    J = dense.angles.shape[1]
+    chosen = [np.flatnonzero(keep[0 if shared_times else j]) for j in range(J)]
+    times = [grid[c] for c in chosen]
+    angles = [values[c, j] for j, c in enumerate(chosen)]
     return Keyframes(
         joint_names=dense.joint_names,
         times=tuple(times),
@@ -151,37 +149,58 @@ def fit_keyframes(
 
 def _douglas_peucker(grid: np.ndarray, values: np.ndarray, dense_t: np.ndarray, dense_v: np.ndarray,
                      lo_idx: np.ndarray, hi_idx: np.ndarray, tol: float, min_gap: int,
-                     max_gap: int | None) -> np.ndarray:
-    """Indices into ``grid`` (sorted, first and last included) of the chosen keys."""
-    M = grid.size
+                     max_gap: int | None, shared: bool) -> np.ndarray:
+    """(G, M) bool: the keys chosen on ``grid`` (M,) for each joint (G = J), or for all joints
+    together with ``shared`` (G = 1; a sample's error is its worst joint's).
+
+    Every segment still open (of every joint) is tested in one vectorised pass per level of the
+    recursion: the same keys as splitting segment by segment, in a few dozen numpy calls.
+    """
+    M, J = values.shape
+    G = 1 if shared else J
+    keep = np.zeros((G, M), dtype=bool)
+    keep[:, 0] = keep[:, -1] = True
     if M == 1:
-        return np.array([0])
-    keep = np.zeros(M, dtype=bool)
-    keep[0] = keep[-1] = True
-    stack = [(0, M - 1)]
-    while stack:
-        i, j = stack.pop()
-        if j - i < 2 * min_gap:
-            continue
-        if max_gap is not None and j - i > max_gap:
-            k = i + (j - i) // 2
-        else:
-            lo, hi = lo_idx[i], hi_idx[j]
-            if hi <= lo:
-                continue
-            t = dense_t[lo:hi]
-            w = ((t - grid[i]) / (grid[j] - grid[i]))[:, None]
-            chord = values[i] * (1.0 - w) + values[j] * w
-            err = np.max(np.abs(dense_v[lo:hi] - chord), axis=1)
-            worst = int(np.argmax(err))
-            if err[worst] <= tol:
-                continue
-            k = int(round((t[worst] - grid[0]) / (grid[1] - grid[0])))
-            k = min(max(k, i + min_gap), j - min_gap)
-        keep[k] = True
-        stack.append((i, k))
-        stack.append((k, j))
-    return np.flatnonzero(keep)
+        return keep
+    step = grid[1] - grid[0]
+    group, first, last = np.arange(G), np.zeros(G, dtype=np.int64), np.full(G, M - 1, dtype=np.int64)
+    while group.size:
+        open_ = last - first >= 2 * min_gap
+        group, first, last = group[open_], first[open_], last[open_]
+        split = np.full(group.size, -1, dtype=np.int64)
+        forced = (last - first > max_gap) if max_gap is not None else np.zeros(group.size, dtype=bool)
+        split[forced] = first[forced] + (last[forced] - first[forced]) // 2
+        tested = np.flatnonzero(~forced)
+        lo, hi = lo_idx[first[tested]], hi_idx[last[tested]]
+        has = hi > lo
+        tested, lo, hi = tested[has], lo[has], hi[has]
+        if tested.size:
+            lengths = hi - lo
+            starts = np.cumsum(lengths) - lengths
+            owner = np.repeat(np.arange(tested.size), lengths)
+            sample = np.arange(lengths.sum()) - starts[owner] + lo[owner]
+            i, j = first[tested][owner], last[tested][owner]
+            w = (dense_t[sample] - grid[i]) / (grid[j] - grid[i])
+            if shared:
+                chord = values[i] * (1.0 - w)[:, None] + values[j] * w[:, None]
+                err = np.max(np.abs(dense_v[sample] - chord), axis=1)
+            else:
+                col = group[tested][owner]
+                chord = values[i, col] * (1.0 - w) + values[j, col] * w
+                err = np.abs(dense_v[sample, col] - chord)
+            worst_err = np.maximum.reduceat(err, starts)
+            at_worst = np.flatnonzero(err == worst_err[owner])
+            _, first_hit = np.unique(owner[at_worst], return_index=True)  # the first worst sample of each
+            worst = sample[at_worst[first_hit]]
+            over = worst_err > tol
+            k = np.rint((dense_t[worst] - grid[0]) / step).astype(np.int64)
+            rows = tested[over]
+            split[rows] = np.minimum(np.maximum(k[over], first[rows] + min_gap), last[rows] - min_gap)
+        cut = split >= 0
+        group, first, last, split = group[cut], first[cut], last[cut], split[cut]
+        keep[group, split] = True
+        group, first, last = np.r_[group, group], np.r_[first, split], np.r_[split, last]
+    return keep
 
 
 def with_bezier_handles(keys: Keyframes, dense: Trajectory, velocity_limit: np.ndarray,

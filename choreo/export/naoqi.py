@@ -77,8 +77,9 @@ def naoqi_document(robot: Robot, plan: ExportPlan, meta: dict[str, Any]) -> dict
         time_lists.append(t.tolist())
         angle_lists.append(q.tolist())
         bez_times.append(t.tolist())
-        points.append([[float(q[k]), [BEZIER, float(h[k, 0, 0]), float(mult * h[k, 0, 1])],
-                        [BEZIER, float(h[k, 1, 0]), float(mult * h[k, 1, 1])]] for k in range(t.size)])
+        columns = zip(q.tolist(), h[:, 0, 0].tolist(), (mult * h[:, 0, 1]).tolist(), h[:, 1, 0].tolist(),
+                      (mult * h[:, 1, 1]).tolist())
+        points.append([[a, [BEZIER, dt_in, da_in], [BEZIER, dt_out, da_out]] for a, dt_in, da_in, dt_out, da_out in columns])
     start = {name: float(mult * robot.stand_pose[index[source]] + offset)
              for name, source, mult, offset in output_joints(robot)}
     return {

@@ -29,6 +29,7 @@ from choreo.discriminator import Discriminator
 from choreo.errors import CheckpointError
 from choreo.fileio import atomic_path
 from choreo.generator import Generator
+from choreo.paths import builtin_checkpoints_dir, user_checkpoints_dir
 
 FORMAT = "choreo-dancehat"
 VERSION = 1
@@ -200,3 +201,15 @@ def _plain(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     return obj
+
+
+def default_checkpoint(robot_name: str) -> Path:
+    """The user's trained model for the robot if there is one, else the shipped one."""
+    for base in (user_checkpoints_dir(), builtin_checkpoints_dir()):
+        path = base / robot_name / MODEL_FILE
+        if path.is_file():
+            return path
+    raise CheckpointError(
+        f"no trained model for robot {robot_name} (looked in {user_checkpoints_dir() / robot_name} and "
+        f"{builtin_checkpoints_dir() / robot_name}); run 'choreo train --robot {robot_name}' or pass --checkpoint"
+    )

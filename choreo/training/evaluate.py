@@ -19,30 +19,16 @@ from typing import Any
 
 import numpy as np
 
-from choreo.errors import CheckpointError
 from choreo.generator import generate_angles
-from choreo.paths import builtin_checkpoints_dir, user_checkpoints_dir
 from choreo.robot.model import Robot
 from choreo.simulation import Simulator
 from choreo.trajectory import Trajectory
 from choreo.training import metrics
-from choreo.training.checkpoint import MODEL_FILE, ModelCheckpoint, load_model
+from choreo.training.checkpoint import ModelCheckpoint, default_checkpoint, load_model
 from choreo.training.data import TrainingDance
 
 METHODS = ("direct", "g_only", "dancehat")
 METRICS = ("mse", "completion_ratio", "beat_alignment", "motion_ratio")
-
-
-def default_checkpoint(robot_name: str) -> Path:
-    """The user's trained model for the robot if there is one, else the shipped one."""
-    for base in (user_checkpoints_dir(), builtin_checkpoints_dir()):
-        path = base / robot_name / MODEL_FILE
-        if path.is_file():
-            return path
-    raise CheckpointError(
-        f"no trained model for robot {robot_name} (looked in {user_checkpoints_dir() / robot_name} and "
-        f"{builtin_checkpoints_dir() / robot_name}); run 'choreo train --robot {robot_name}' or pass --checkpoint"
-    )
 
 
 def score(robot_angles: np.ndarray, human_angles: np.ndarray, completion_ratio: float,
