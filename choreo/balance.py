@@ -37,6 +37,7 @@ from choreo.support import leg_mask, plant_feet, support_jacobians
 from choreo.trajectory import FPS
 
 GRAVITY = 9.81  # m/s^2
+Placement = tuple[np.ndarray, np.ndarray, np.ndarray]  # per frame: standing body id, its world rotation and position
 _CHUNK = 2000  # frames per kinematics pass (bounded memory on long songs)
 
 
@@ -66,12 +67,17 @@ class _Kinematics:
         self.mass = self.model.body_mass[1:].copy()
         self.inertia = self.model.body_inertia[1:].copy()
 
-    def bodies(self, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Body CoM positions (T, B, 3) m and inertial frame rotations (T, B, 3, 3) in the world."""
+    def bodies(self, angles: np.ndarray, placement: Placement | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Body CoM positions (T, B, 3) m and inertial frame rotations (T, B, 3, 3) in the world.
+
+        ``placement`` (body ids (T,), rotations (T, 3, 3), positions (T, 3)) puts frame t's body
+        ``ids[t]`` (a foot that stands) where it says; by default the left foot stays where the
+        reference has it."""
         m, d = self.model, self.data
         T, B = len(angles), m.nbody - 1
         positions = np.empty((T, B, 3))
         rotations = np.empty((T, B, 9))
+        ids = np.full(T, self.foot) if placement is None else np.asarray(placement[0])
         foot_rotation = np.empty((T, 9))
         foot_position = np.empty((T, 3))
         ctrl = self.robot.ctrl_from_angles(angles)
@@ -81,16 +87,19 @@ class _Kinematics:
             d.qpos[index] = ctrl[t]
             mujoco.mj_kinematics(m, d)
             positions[t], rotations[t] = d.xipos[1:], d.ximat[1:]
-            foot_rotation[t], foot_position[t] = d.xmat[self.foot], d.xpos[self.foot]
-        to_world = self.foot_rotation @ foot_rotation.reshape(T, 3, 3).transpose(0, 2, 1)  # (T, 3, 3)
-        offset = self.foot_position - np.einsum("tij,tj->ti", to_world, foot_position)
+            foot_rotation[t], foot_position[t] = d.xmat[ids[t]], d.xpos[ids[t]]
+        world_rotation = self.foot_rotation if placement is None else placement[1]
+        world_position = self.foot_position if placement is None else placement[2]
+        to_world = world_rotation @ foot_rotation.reshape(T, 3, 3).transpose(0, 2, 1)  # (T, 3, 3)
+        offset = world_position - np.einsum("tij,tj->ti", to_world, foot_position)
         positions = positions @ to_world.transpose(0, 2, 1) + offset[:, None]
         return positions, to_world[:, None] @ rotations.reshape(T, B, 3, 3)
 
 
-def _centroidal(kin: _Kinematics, angles: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+def _centroidal(kin: _Kinematics, angles: np.ndarray, fps: float,
+                placement: Placement | None = None) -> tuple[np.ndarray, np.ndarray]:
     dt = 1.0 / fps
-    positions, rotations = kin.bodies(angles)
+    positions, rotations = kin.bodies(angles, placement)
     weights = kin.mass[None, :, None]
     com = (weights * positions).sum(1) / kin.mass.sum()
     if len(angles) < 2:
@@ -107,19 +116,21 @@ def _centroidal(kin: _Kinematics, angles: np.ndarray, fps: float) -> tuple[np.nd
     return com, orbital + own
 
 
-def _centroidal_chunked(kin: _Kinematics, angles: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+def _centroidal_chunked(kin: _Kinematics, angles: np.ndarray, fps: float,
+                        placement: Placement | None = None) -> tuple[np.ndarray, np.ndarray]:
     T = len(angles)
     com, momentum = np.empty((T, 3)), np.empty((T, 3))
     for start in range(0, T, _CHUNK):
         stop = min(T, start + _CHUNK)
         lo, hi = max(0, start - 1), min(T, stop + 1)  # one frame each side for the differences
-        c, L = _centroidal(kin, angles[lo:hi], fps)
+        part = None if placement is None else tuple(a[lo:hi] for a in placement)
+        c, L = _centroidal(kin, angles[lo:hi], fps, part)
         com[start:stop], momentum[start:stop] = c[start - lo:stop - lo], L[start - lo:stop - lo]
     return com, momentum
 
 
-def _zmp(kin: _Kinematics, angles: np.ndarray, fps: float) -> np.ndarray:
-    com, momentum = _centroidal_chunked(kin, angles, fps)
+def _zmp(kin: _Kinematics, angles: np.ndarray, fps: float, placement: Placement | None = None) -> np.ndarray:
+    com, momentum = _centroidal_chunked(kin, angles, fps, placement)
     if len(com) < 3:
         return com[:, :2].copy()
     dt = 1.0 / fps
@@ -238,12 +249,17 @@ class DanceStabilizer:
         return out
 
 
-def stabilizer_for(robot: Robot, generator: Any) -> DanceStabilizer | None:
-    """The :class:`DanceStabilizer` that a :class:`choreo.generator.Generator`'s config asks for
-    (``plant_feet``, ``balance_filter``), about its base pose; None when it asks for neither or the
-    robot has no legs."""
+def stabilizer_for(robot: Robot, generator: Any) -> Any:
+    """The stages that a :class:`choreo.generator.Generator`'s config asks for, about its base pose:
+    a :class:`choreo.stepping.Stepper` (``step_feet``), else a :class:`DanceStabilizer`
+    (``plant_feet``, ``balance_filter``); None when it asks for none or the robot has no legs.
+    Either has ``apply(angles (T, J)) -> (T, J)``."""
     config = generator.config
     if not config.stabilized or not leg_mask(robot).any():
         return None
-    return DanceStabilizer(robot, generator.base_pose.detach().cpu().numpy().astype(np.float64),
-                           plant=config.plant_feet, balance=config.balance_filter)
+    base = generator.base_pose.detach().cpu().numpy().astype(np.float64)
+    if config.step_feet:
+        from choreo.stepping import Stepper  # it builds on this module
+
+        return Stepper(robot, base)
+    return DanceStabilizer(robot, base, plant=config.plant_feet, balance=config.balance_filter)

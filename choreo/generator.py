@@ -49,11 +49,13 @@ class GeneratorConfig:
     leg_limit_margin: float = 0.0  # rad the fit keeps from each leg limit (a straight knee is a singularity)
     balance_filter: bool = False  # G's dances go through choreo.balance.BalanceFilter (needs the robot)
     plant_feet: bool = False  # before the filter, choreo.support.plant_feet makes the double support exact
+    step_feet: bool = False  # instead of both, choreo.stepping.Stepper: the feet step where G's go
 
     @property
     def stabilized(self) -> bool:
-        """Whether stages outside G act on its dances (``plant_feet``, ``balance_filter``): they need the robot."""
-        return self.plant_feet or self.balance_filter
+        """Whether stages outside G act on its dances (``plant_feet``, ``balance_filter``,
+        ``step_feet``): they need the robot."""
+        return self.plant_feet or self.balance_filter or self.step_feet
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

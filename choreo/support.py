@@ -28,6 +28,8 @@ projected dances fall far more often (docs/training.md, *Double support*).
 
 from __future__ import annotations
 
+import copy
+
 import mujoco
 import numpy as np
 
@@ -140,12 +142,14 @@ class _PlantedFeet:
 
     The residual (T, R) of angles (T, J) is the right foot's position (3,) m and rotation error
     (3,) rad in the left foot's frame, then with ``com`` the CoM's horizontal place (2,) m, minus
-    their values at ``reference``; the Jacobian (T, R, L) is with respect to the leg joints.
+    their targets: by default the values at ``reference``; :meth:`set_targets` gives per-frame ones
+    (a foot that steps). The Jacobian (T, R, L) is with respect to the leg joints.
     """
 
-    def __init__(self, robot: Robot, reference: np.ndarray, com: bool) -> None:
+    def __init__(self, robot: Robot, reference: np.ndarray, com: bool, com_frame: np.ndarray | None = None) -> None:
         self.frames = _FootFrames(robot)
         self.com = com
+        self.com_frame = np.eye(3) if com_frame is None else np.asarray(com_frame, np.float64)  # CoM axes in the left foot's
         self.legs = np.flatnonzero(leg_mask(robot))
         m = robot.mj_model
         dofs = np.array([m.jnt_dofadr[m.actuator_trnid[a, 0]] for a in range(m.nu)])
@@ -153,6 +157,22 @@ class _PlantedFeet:
         dof_from_angles[dofs] = robot.ctrl_jacobian
         self.dof_from_angles = dof_from_angles[:, self.legs]  # (nv, L)
         self.position0, self.rotation0, self.com0 = self.frames.measure(np.asarray(reference, np.float64))
+        self.com0 = (self.com_frame.T @ self.com0)[:2]
+
+    def set_targets(self, position: np.ndarray, rotation: np.ndarray, com: np.ndarray | None = None) -> None:
+        """Targets per frame: the right foot's position (T, 3) m and rotation (T, 3, 3) in the left
+        foot's frame, the CoM's place (T, 2) m relative to the feet's middle on the first two axes
+        of ``com_frame`` (given in the left foot's frame; None keeps the reference's)."""
+        self.position0, self.rotation0 = np.asarray(position, np.float64), np.asarray(rotation, np.float64)
+        if com is not None:
+            self.com0 = np.asarray(com, np.float64)
+
+    def targets_at(self, frames: np.ndarray) -> _PlantedFeet:
+        """A copy whose per-frame targets are those of ``frames`` (fixed targets are shared)."""
+        other = copy.copy(self)
+        pick = lambda a, k: a[frames] if a.ndim == k else a  # noqa: E731
+        other.position0, other.rotation0, other.com0 = pick(self.position0, 2), pick(self.rotation0, 3), pick(self.com0, 2)
+        return other
 
     def evaluate(self, angles: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Residuals (T, R) and, if asked, Jacobians (T, R, L) of angles (T, J)."""
@@ -181,12 +201,12 @@ class _PlantedFeet:
         to_left = left_rot.transpose(0, 2, 1)
         between = right_pos - left_pos
         relative = to_left @ right_rot  # the right foot's rotation in the left foot's frame
-        error_rotation = self.rotation0.T @ relative
+        error_rotation = np.swapaxes(self.rotation0, -1, -2) @ relative
         residual = [np.einsum("tij,tj->ti", to_left, between) - self.position0,
                     np.stack([pin.log3(r) for r in error_rotation])]
         centre = com - 0.5 * (left_pos + right_pos)
         if self.com:
-            residual.append(np.einsum("tij,tj->ti", to_left, centre)[:, :2] - self.com0[:2])
+            residual.append(np.einsum("tij,tj->ti", self.com_frame.T @ to_left, centre)[:, :2] - self.com0)
         residual = np.concatenate(residual, axis=1)
         if not jacobian:
             return residual, None
@@ -195,7 +215,8 @@ class _PlantedFeet:
         rows = [to_left @ (v_right - v_left + np.cross(between[:, :, None], w_left, axis=1)),
                 np.stack([pin.Jlog3(r) for r in error_rotation]) @ relative.transpose(0, 2, 1) @ to_left @ (w_right - w_left)]
         if self.com:
-            rows.append((to_left @ (j[4] - 0.5 * (v_left + v_right) + np.cross(centre[:, :, None], w_left, axis=1)))[:, :2])
+            rows.append((self.com_frame.T @ to_left @ (j[4] - 0.5 * (v_left + v_right)
+                                                      + np.cross(centre[:, :, None], w_left, axis=1)))[:, :2])
         return residual, np.concatenate(rows, axis=1)
 
 
@@ -222,6 +243,15 @@ def plant_feet(robot: Robot, angles: np.ndarray, reference: np.ndarray, com: boo
     legs is interpolated linearly in between: k times faster, and on a smooth dance nearly as
     exact (G's own output is linear between its 25 fps frames).
     """
+    return solve_support(robot, angles, _PlantedFeet(robot, reference, com), iterations, stride)
+
+
+def solve_support(robot: Robot, angles: np.ndarray, constraint: _PlantedFeet, iterations: int = 3,
+                  stride: int = 1, margin: float = 0.0, max_step: float | None = None) -> np.ndarray:
+    """:func:`plant_feet` with the targets of ``constraint`` (fixed or per frame), the leg joints
+    kept ``margin`` rad inside their limits (a straight knee is a singularity) and, with
+    ``max_step``, each frame's step scaled down to at most that many rad on any joint (far from the
+    targets, near a singularity, a full Gauss-Newton step can overshoot to the limits)."""
     angles = np.asarray(angles, dtype=np.float64)
     out = np.clip(angles.copy(), robot.lower, robot.upper)
     legs = np.flatnonzero(leg_mask(robot))
@@ -229,14 +259,17 @@ def plant_feet(robot: Robot, angles: np.ndarray, reference: np.ndarray, com: boo
         return out
     if stride > 1 and len(out) > stride:
         keys = np.unique(np.r_[np.arange(0, len(out), stride), len(out) - 1])
-        correction = plant_feet(robot, out[keys], reference, com, iterations)[:, legs] - out[keys][:, legs]
+        solved = solve_support(robot, out[keys], constraint.targets_at(keys), iterations, margin=margin,
+                               max_step=max_step)
+        correction = solved[:, legs] - out[keys][:, legs]
         frames = np.arange(len(out))
         for k, j in enumerate(legs):
             out[:, j] += np.interp(frames, keys, correction[:, k])
         np.clip(out, robot.lower, robot.upper, out=out)
         return out
-    constraint = _PlantedFeet(robot, reference, com)
-    lower, upper = robot.lower[legs], robot.upper[legs]
+    room = np.minimum(margin, 0.25 * (robot.upper[legs] - robot.lower[legs]))
+    lower, upper = robot.lower[legs] + room, robot.upper[legs] - room
+    out[:, legs] = np.clip(out[:, legs], lower, upper)
     target = out[:, legs].copy()
     for k in range(iterations):
         residual, jacobian = constraint.evaluate(out)
@@ -252,5 +285,7 @@ def plant_feet(robot: Robot, angles: np.ndarray, reference: np.ndarray, com: boo
             if not pinned.any():
                 break
             free &= ~pinned
+        if max_step is not None:
+            step *= np.minimum(1.0, max_step / np.maximum(np.abs(step).max(axis=1, keepdims=True), 1e-12))
         out[:, legs] = np.clip(q + step, lower, upper)
     return out

@@ -51,6 +51,9 @@ def train_command(
     smooth_leg_targets: bool = typer.Option(False, "--smooth-leg-targets",
                                             help="Fit G's legs to p^H through G's own leg filter (the shipped NAO "
                                                  "model; a new training only)."),
+    step_feet: bool = typer.Option(False, "--step-feet",
+                                   help="Let the feet step where G's go (choreo.stepping; the shipped OP2 model; "
+                                        "a new training only)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
     force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
     seed: int = typer.Option(0, "--seed", help="Random seed (the same seed gives the same model)."),
@@ -83,6 +86,7 @@ def train_command(
     if channels is not None:
         config.channels = channels
     config.leg_target_smoothing = smooth_leg_targets
+    config.step_feet = step_feet
     trainer = Trainer(bot, dances, folder, config=config, resume=resume, epochs=epochs, threads=threads)
     console.print(f"{bot.name}: {len(dances)} dances, {sum(d.duration_s for d in dances):.1f} s of music; "
                   f"base pose {100 * trainer.base_fraction:.0f} % of the way to the human posture; "

@@ -90,6 +90,7 @@ class TrainConfig:
     leg_limit_fit: bool = True  # each frame's leg deviation scaled into the limits, not clipped joint by joint
     balance_filter: bool = True  # G's dances pass choreo.balance.BalanceFilter (ZMP kept under the feet)
     plant_feet: bool = True  # and before it choreo.support.plant_feet (the double support made exact)
+    step_feet: bool = False  # instead: no support map in G, its dances through choreo.stepping.Stepper
     d_lr: float = 2e-3
     window_s: float = 4.0
     ramp_s: float = 1.0
@@ -120,7 +121,7 @@ class TrainConfig:
         # filter, no fade-in, no start bisection, the joint-by-joint clip, no balance filter, feet not planted
         d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False,
              "leg_smoothing_s": 0.0, "fade_in_s": 0.0, "gate_start_refine_steps": 0, "leg_limit_fit": False,
-             "balance_filter": False, "plant_feet": False, **d}
+             "balance_filter": False, "plant_feet": False, "step_feet": False, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def pretrain_lr_at(self, epoch: int) -> float:
@@ -249,8 +250,9 @@ class Trainer:
         g_config = GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames,
                                    fade_in=cfg.fade_in_s * FPS, filter_after_clip=cfg.leg_filter_after_clip,
                                    gate_kernel=cfg.gate_kernel, leg_limit_fit=cfg.leg_limit_fit,
-                                   balance_filter=cfg.balance_filter and cfg.double_support,
-                                   plant_feet=cfg.plant_feet and cfg.double_support)
+                                   balance_filter=cfg.balance_filter and cfg.double_support and not cfg.step_feet,
+                                   plant_feet=cfg.plant_feet and cfg.double_support and not cfg.step_feet,
+                                   step_feet=cfg.step_feet)
         self.G = Generator(g_config, robot.lower, robot.upper, mean, std, init_pose=self.stand,
                            base_pose=self.stand).to(self.device)
         self.G.set_smoothed_joints(self.legs)  # a no-op filter when leg_smoothing_s is 0
@@ -298,7 +300,7 @@ class Trainer:
         else:
             self.base_fraction, base = self.choose_base_pose()
             self.G.set_base_pose(base)
-            if cfg.double_support:
+            if cfg.double_support and not cfg.step_feet:  # a stepping G keeps the feet's moves
                 self.G.set_support(support_projector(robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
         self.stabilizer = stabilizer_for(robot, self.G)

@@ -1,0 +1,141 @@
+"""Steps (choreo.stepping): the planner, the stepping dance in MuJoCo, the servo feedforward."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+from scipy.ndimage import gaussian_filter1d
+
+from choreo.balance import DanceStabilizer, stabilizer_for
+from choreo.robot import load_robot
+from choreo.simulation import Simulator
+from choreo.stepping import (DOUBLE, LEFT_STANDS, RIGHT_STANDS, FootGeometry, StepConfig, Stepper, plan_steps,
+                             relative_feet)
+from choreo.support import leg_mask
+from choreo.trajectory import FPS, Trajectory
+from choreo.training.checkpoint import default_checkpoint, load_model
+from choreo.training.data import load_many
+
+
+@pytest.fixture(scope="module")
+def op2():
+    return load_robot("op2")
+
+
+@pytest.fixture(scope="module")
+def base(op2) -> np.ndarray:
+    """The shipped OP2 model's base pose (soles flat, 75 % of the way to the dancers' posture)."""
+    return load_model(default_checkpoint("op2"), op2).generator("g_only").base_pose.double().numpy()
+
+
+@pytest.fixture(scope="module")
+def dance(op2, base, shared) -> np.ndarray:
+    """20 s of a Rumba dancer's p^H on OP2, its legs low-passed (0.1 s) and faded in over 1 s as G's are."""
+    human = load_many([shared / "reference" / "dance" / "tang2018" / "DANCE_C_2"], op2)[0].crop(10.0, 20.0).angles
+    legs = leg_mask(op2)
+    out = human.copy()
+    fade = np.clip(np.arange(len(out)) / FPS, 0.0, 1.0)[:, None]
+    fade = fade * fade * (3 - 2 * fade)
+    out[:, legs] = base[legs] + fade * gaussian_filter1d(human[:, legs] - base[legs], 10.0, axis=0, mode="nearest")
+    return np.clip(out, op2.lower, op2.upper)
+
+
+def _played_feet(robot, angles: np.ndarray) -> tuple[np.ndarray, bool]:
+    """MuJoCo playback of ``angles`` (100 fps) as choreo.simulation plays it: the right foot's pose in
+    the left foot's frame (x, y, z, yaw) at every control tick, and whether the torso went down."""
+    traj = Trajectory.from_fps(robot.joint_names, angles)
+    m = robot.mj_model
+    d = robot.data_at(angles[0])
+    period = robot.config.control_period_s
+    substeps = max(1, round(period / m.opt.timestep))
+    left, right = m.body(robot.config.left_foot).id, m.body(robot.config.right_foot).id
+    rows, fell = [], False
+    for tick in range(int(traj.duration_s / period)):
+        d.ctrl[:] = robot.ctrl_from_angles(traj.sample(np.array([tick * period])))[0]
+        for _ in range(substeps):
+            mujoco.mj_step(m, d)
+        to_left = d.xmat[left].reshape(3, 3).T
+        turn = to_left @ d.xmat[right].reshape(3, 3)
+        rows.append(np.r_[to_left @ (d.xpos[right] - d.xpos[left]), np.arctan2(turn[1, 0], turn[0, 0])])
+        fell |= d.qpos[2] < 0.65 * robot.stand_torso_height
+    return np.array(rows), bool(fell)
+
+
+def test_the_planner_steps_where_the_feet_go_one_foot_at_a_time(op2, base):
+    geometry = FootGeometry(op2, base)
+    start = geometry.base_relative
+    frames = 800  # 8 s: the dance puts the right foot 3 cm forward and turned out at 2 s, back past the start at 5 s
+    moves = np.zeros((frames, 4))
+    moves[200:500] = [0.03, 0.0, 0.0, -0.3]
+    moves[500:] = [-0.005, -0.01, 0.0, 0.1]  # a 3.5 cm step back: within max_step (0.2 leg lengths)
+    desired = (start + moves)[::4]
+    config = StepConfig(step_cost=0.05)
+    plan = plan_steps(geometry, desired, frames, config)
+    assert plan.steps == 2
+    relative = plan.relative()
+    for t, want in ((400, moves[300]), (750, moves[700])):  # mid-phase: the feet where the dance has them
+        np.testing.assert_allclose(relative[t] - start, want, atol=2e-3)
+    lifted = 0.5 * config.lift_ratio * geometry.leg_length
+    for code, standing, swinging in ((LEFT_STANDS, plan.left, plan.right), (RIGHT_STANDS, plan.right, plan.left)):
+        swing = plan.support == code
+        if swing.any():
+            assert np.ptp(standing[swing], axis=0).max() < 1e-12  # the standing foot does not move
+            assert swinging[swing][:, 2].max() > standing[swing][0, 2] + lifted  # the other one is lifted
+    double = plan.support == DOUBLE
+    assert np.abs(relative[double][:, 2]).max() < 1e-6  # both soles on the floor in double support
+    apart = geometry.side * relative[:, 1] - geometry.inner_edge.sum()
+    assert apart.min() >= config.gap_m - 1e-9
+    assert abs(np.diff(np.flatnonzero(np.diff(plan.support) != 0))[0] - config.swing_s * FPS) <= config.grid
+
+
+def test_a_stepping_dance_stands_in_mujoco_and_follows_the_dancer_closer(op2, base, dance):
+    """OP2 dancing 20 s of a Rumba: with planted feet it cannot follow the dancer's steps; the
+    stepping dance moves its feet (MuJoCo shows them turn and slide relative to each other), stands
+    throughout, and its legs come nearer the dance's than the planted stages' do."""
+    stepper = Stepper(op2, base)
+    stepped = stepper.apply(dance)
+    plan = stepper.last_plan
+    assert plan is not None and plan.steps >= 2
+    feet, fell = _played_feet(op2, stepped)
+    assert not fell
+    with Simulator(op2, nthread=1) as sim:
+        assert not sim.play(Trajectory.from_fps(op2.joint_names, stepped)).fell
+    moved = np.abs(feet - feet[0])
+    assert moved[:, :2].max() > 0.01 or moved[:, 3].max() > 0.1  # the robot really stepped
+    legs = leg_mask(op2)
+    planted = DanceStabilizer(op2, base).apply(dance)  # planted feet and the balance filter
+    assert np.mean((stepped[:, legs] - dance[:, legs]) ** 2) < np.mean((planted[:, legs] - dance[:, legs]) ** 2)
+    assert np.all(stepped >= op2.lower - 1e-12) and np.all(stepped <= op2.upper + 1e-12)
+    # kinematically the feet are where the plan has them (the feedforward aside)
+    plain = Stepper(op2, base, feedforward=False).apply(dance)
+    placed = relative_feet(op2, plain[::5])
+    np.testing.assert_allclose(placed[:, :2], plan.relative()[::5, :2], atol=3e-3)
+
+
+def test_the_feedforward_puts_the_swinging_foot_where_the_plan_has_it(op2, base, dance):
+    """Without it OP2's soft servos (11.6 N m/rad) give way under the weight on one leg: the
+    swinging foot lags and lands off its mark."""
+    with_it = Stepper(op2, base)
+    without = Stepper(op2, base, feedforward=False)
+    planned = with_it.plan(dance).relative()
+    errors = []
+    for stepper in (with_it, without):
+        feet, _ = _played_feet(op2, stepper.apply(dance))
+        ticks = np.round(np.arange(len(feet)) * op2.config.control_period_s * FPS).astype(int)
+        errors.append(np.percentile(np.linalg.norm(feet[:, :2] - planned[ticks, :2], axis=1), 95))
+    assert errors[0] < 0.6 * errors[1]
+
+
+def test_a_stepping_training_keeps_the_feet_moves_in_g_and_steps_its_dances(op2, shared, tmp_path):
+    from choreo.training.trainer import TrainConfig, Trainer
+
+    dances = [load_many([shared / "reference" / "dance" / "tang2018" / "DANCE_C_2"], op2)[0].crop(10.0, 3.0)]
+    stepping = Trainer(op2, dances, tmp_path / "stepping", TrainConfig(step_feet=True, pretrain_epochs=1, epochs=0))
+    planted = Trainer(op2, dances, tmp_path / "planted", TrainConfig(pretrain_epochs=1, epochs=0))
+    eye = np.eye(op2.dof)
+    assert np.array_equal(stepping.G.support.cpu().numpy(), eye)  # no support map: G may move the feet apart
+    assert not np.allclose(planted.G.support.cpu().numpy(), eye)
+    assert isinstance(stepping.stabilizer, Stepper) and not isinstance(planted.stabilizer, Stepper)
+    assert stepping.G.config.step_feet and not stepping.G.config.plant_feet and not stepping.G.config.balance_filter
+    assert isinstance(stabilizer_for(op2, stepping.G), Stepper)
