@@ -372,6 +372,27 @@ def test_evaluate_table_ii(trained, nao, clip):
     assert result["methods"]["direct"]["motion_ratio"] == pytest.approx(1.0)
     assert result["methods"]["direct"]["completion_ratio"] < 1.0  # the raw human dance falls (paper: 2.22 %)
     assert result["per_dance"][0]["name"] == clip.name
+    exported = result["exported"]  # DanceHAT as 'choreo dance' writes it
+    assert set(exported) == {"mse", "completion_ratio", "beat_alignment", "motion_ratio"}
+    assert 0.0 <= exported["completion_ratio"] <= 1.0 and exported["mse"] > 0.0
+    assert result["per_dance"][0]["exported"]["mse"] == pytest.approx(exported["mse"])
+
+
+def test_exported_dance_keeps_the_limits_on_the_dance_frames(nao):
+    """The exported dance: on the dance's own frames, inside the joint and velocity limits, and
+    its trajectory runs on past them (the ramp back to the stand pose)."""
+    from choreo.safety import SafetyLimits
+    from choreo.training.evaluate import exported_dance
+
+    rng = np.random.default_rng(3)
+    wild = rng.uniform(nao.lower, nao.upper, size=(300, nao.dof))  # far beyond any velocity limit
+    safe, angles = exported_dance(nao, wild)
+    limits = SafetyLimits.for_robot(nao)
+    assert angles.shape == wild.shape
+    assert safe.duration_s > (len(wild) - 1) / 100
+    assert np.all(angles >= nao.lower - 1e-9) and np.all(angles <= nao.upper + 1e-9)
+    assert np.all(np.abs(np.diff(angles, axis=0)) * 100 <= limits.velocity + 1e-6)
+    assert np.mean((angles - wild) ** 2) > 0.1  # the limits changed the dance
 
 
 def test_double_support_map_and_leg_gate_start(nao, clip, tmp_path):

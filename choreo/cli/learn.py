@@ -11,7 +11,7 @@ import typer
 from choreo.cli.app import app, console, emit_json
 from choreo.errors import CheckpointError, OutputExistsError
 
-_LABELS = {"direct": "Direct", "g_only": "G-only", "dancehat": "DanceHAT"}
+_LABELS = {"direct": "Direct", "g_only": "G-only", "dancehat": "DanceHAT", "exported": "DanceHAT, exported"}
 
 
 def _fmt(value: float | None, spec: str) -> str:
@@ -153,11 +153,15 @@ def evaluate_command(
         return
     table = Table("dance", "method", "MSE rad²", "completion", "beat align", "motion ratio",
                   title=f"{bot.name}: {result['checkpoint']}")
-    rows = [(r["name"], r["methods"]) for r in result["per_dance"]] + [("average", result["methods"])]
+    rows = [(r["name"], {**r["methods"], "exported": r["exported"]}) for r in result["per_dance"]]
+    rows.append(("average", {**result["methods"], "exported": result["exported"]}))
+    shown = (*METHODS, "exported")
     for name, methods in rows:
-        for k, m in enumerate(METHODS):
+        for k, m in enumerate(shown):
             s = methods[m]
             table.add_row(name if k == 0 else "", _LABELS[m], _fmt(s["mse"], ".4f"),
                           _percent(s["completion_ratio"], ".2f"), _fmt(s["beat_alignment"], ".3f"),
-                          _fmt(s["motion_ratio"], ".2f"), end_section=k == len(METHODS) - 1)
+                          _fmt(s["motion_ratio"], ".2f"), end_section=k == len(shown) - 1)
     Console().print(table)
+    Console().print("DanceHAT, exported: the DanceHAT dance as 'choreo dance' writes it (inside the joint, "
+                    "velocity and acceleration limits; docs/training.md, Metrics).")

@@ -9,6 +9,11 @@ For every dance (music features m, retargeted human dance p^H):
 Each gets the MSE to p^H (rad^2), the completion ratio t_f / T of a whole-dance simulation, the
 beat alignment score and the motion ratio (:mod:`choreo.training.metrics`). ``methods`` averages
 them over the dances (each dance counts once, whatever its length).
+
+These are the paper's measures: of each dance as its method makes it. ``exported`` scores the
+DanceHAT dance the way ``choreo dance`` writes it: through :func:`choreo.safety.make_safe` (joint
+margins, the velocity and acceleration limits, the ramps from and back to the stand pose), the
+metrics taken on the dance's own frames and the completion ratio over the whole file.
 """
 
 from __future__ import annotations
@@ -21,8 +26,9 @@ import numpy as np
 
 from choreo.generator import generate_angles
 from choreo.robot.model import Robot
+from choreo.safety import make_safe
 from choreo.simulation import Simulator
-from choreo.trajectory import Trajectory
+from choreo.trajectory import FPS, Trajectory
 from choreo.training import metrics
 from choreo.training.checkpoint import ModelCheckpoint, default_checkpoint, load_model
 from choreo.training.data import TrainingDance
@@ -47,11 +53,19 @@ def _mean(values: list[float]) -> float | None:
     return float(np.mean(good)) if good else None
 
 
+def exported_dance(robot: Robot, angles: np.ndarray) -> tuple[Trajectory, np.ndarray]:
+    """DanceHAT's ``angles`` (T, J) as ``choreo dance`` exports them: the safe trajectory (longer
+    than T frames: the ramp back to the stand pose) and its angles (T, J) on the dance's frames."""
+    safe = make_safe(robot, Trajectory.from_fps(robot.joint_names, angles))
+    return safe, safe.sample(np.arange(len(angles)) / FPS)
+
+
 def evaluate(robot: Robot, dances: list[TrainingDance], model: ModelCheckpoint | Path | None = None,
-             nthread: int | None = None) -> dict[str, Any]:
+             nthread: int | None = None, exported: bool = True) -> dict[str, Any]:
     """Table II for ``dances`` on ``robot``; ``model`` defaults to :func:`default_checkpoint`.
 
-    Returns ``{"robot", "checkpoint", "methods": {method: {metric: mean}}, "per_dance": [...]}``.
+    Returns ``{"robot", "checkpoint", "methods": {method: {metric: mean}}, "exported": {metric:
+    mean}, "per_dance": [...]}`` (``exported`` and each dance's ``exported`` only if ``exported``).
     """
     if model is None:
         model = default_checkpoint(robot.name)
@@ -64,6 +78,8 @@ def evaluate(robot: Robot, dances: list[TrainingDance], model: ModelCheckpoint |
         for name, g in generators.items():
             dances_out[name].append(generate_angles(g, d.features, robot=robot))
     trajs = [Trajectory.from_fps(robot.joint_names, a) for m in METHODS for a in dances_out[m]]
+    safe = [exported_dance(robot, a) for a in dances_out["dancehat"]] if exported else []
+    trajs += [t for t, _ in safe]
     with Simulator(robot, nthread=nthread) as sim:
         results = sim.play_many(trajs)
     per_dance = []
@@ -77,12 +93,19 @@ def evaluate(robot: Robot, dances: list[TrainingDance], model: ModelCheckpoint |
                 **score(dances_out[m][i], d.angles, res.completion_ratio, beats),
                 "fall_time_s": res.fall_time_s,
             }
+        if exported:
+            res = results[len(METHODS) * n + i]
+            row["exported"] = {**score(safe[i][1], d.angles, res.completion_ratio, beats),
+                               "fall_time_s": res.fall_time_s}
         per_dance.append(row)
     methods = {m: {k: _mean([r["methods"][m][k] for r in per_dance]) for k in METRICS} for m in METHODS}
-    return {
+    result = {
         "robot": robot.name,
         "checkpoint": str(ckpt.path) if ckpt.path else None,
         "dances": n,
         "methods": methods,
         "per_dance": per_dance,
     }
+    if exported:
+        result["exported"] = {k: _mean([r["exported"][k] for r in per_dance]) for k in METRICS}
+    return result
