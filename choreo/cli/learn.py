@@ -135,7 +135,8 @@ def evaluate_command(
     threads: int | None = typer.Option(None, "--threads", min=1, help="Simulation threads (default: all cores)."),
     json_out: bool = typer.Option(False, "--json", help="Print the results as JSON."),
 ) -> None:
-    """Table II: Direct, G-only and DanceHAT on each dance (MSE, completion ratio, beat alignment, motion ratio)."""
+    """Table II: Direct, G-only and DanceHAT on each dance (MSE, completion ratio, beat alignment, motion
+    ratio), and DanceHAT as exported."""
     from rich.console import Console
     from rich.table import Table
 
