@@ -409,6 +409,13 @@ def _smootherstep(u: np.ndarray) -> np.ndarray:
     return u * u * u * (u * (6.0 * u - 15.0) + 10.0)
 
 
+def limit_dynamics(robot: Robot, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
+    """``angles`` (T, J) rad (``robot.joint_names`` order, ``fps`` frames/s) tracked inside
+    :func:`make_safe`'s default bounds: the joint limits less its margin, the velocity and the
+    acceleration bounds. No ramps; the same shape."""
+    return _limit_dynamics(np.asarray(angles, dtype=np.float64), 1.0 / fps, SafetyLimits.for_robot(robot))
+
+
 def _limit_dynamics(ref: np.ndarray, dt: float, limits: SafetyLimits) -> np.ndarray:
     """Track ``ref`` (T, J) forwards and backwards within the bounds and average the two runs."""
     if ref.shape[0] < 2:

@@ -21,7 +21,9 @@ who steps, turns a foot out or shuffles: on OP2 that is most of what is left bet
    that measure the multibody ZMP of the result and move the CoM against its error. Around each
    swing it adds :func:`servo_feedforward` to the leg commands: position servos as soft as OP2's
    (11.6 N m/rad) otherwise give way under the weight on one leg and put the swinging foot down
-   early and tilted.
+   early and tilted. The legs are low-passed before it, and finally kept inside the exporter's
+   velocity and acceleration bounds (:func:`choreo.safety.limit_dynamics`), so that what is
+   simulated is what :func:`choreo.safety.make_safe` exports.
 
 Angles are the robot's J joints (``robot.joint_names`` order), rad, at ``fps`` frames/s. Foot
 poses are the foot bodies' origins with *level* frames (the sole's frame, turned to be level):
@@ -40,6 +42,7 @@ from choreo.balance import (GRAVITY, Placement, _centroidal_chunked, _Kinematics
                             exponential_smoother)
 from choreo.robot.model import Robot
 from choreo.robot.stand import support_polygon
+from choreo.safety import limit_dynamics
 from choreo.support import _FootFrames, _PlantedFeet, leg_mask, solve_support
 from choreo.trajectory import FPS
 
@@ -73,9 +76,17 @@ class StepConfig:
         limit_margin_rad: how far inside its limits the solver keeps each leg joint (a straight
             knee is a singularity: the swinging foot cannot be placed near it).
         max_double_s: the longest double support the planner considers at once.
+        leg_smoothing_s: sigma (s) of a Gaussian low-pass of the stepped legs (the kinks of the
+            every-``stride``-frame solve), before the feedforward; 0: none.
+        feedforward_smoothing_s: sigma (s) of the Gaussian that low-passes the motion the
+            feedforward is computed from, and the feedforward itself (its finite-difference
+            accelerations are noisy); 0: none.
+        dynamics_limited: finally keep the legs inside the velocity and acceleration bounds of
+            :func:`choreo.safety.make_safe` (its tracker), so that the exported dance is the one
+            simulated.
     """
 
-    swing_s: float = 0.4
+    swing_s: float = 0.6
     double_min_s: float = 0.3
     shift_s: float = 0.15
     lift_ratio: float = 0.1
@@ -92,6 +103,21 @@ class StepConfig:
     max_step: float = 0.2
     max_turn_step_rad: float = 0.4
     min_step: float = 0.05
+    leg_smoothing_s: float = 0.02
+    feedforward_smoothing_s: float = 0.03
+    dynamics_limited: bool = True
+
+
+def _low_pass(signal: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """``signal`` (T, K) through a Gaussian of ``sigma_frames`` along time (the ends held)."""
+    from choreo.generator import gaussian_kernel  # it imports torch
+
+    kernel = gaussian_kernel(sigma_frames)
+    if kernel.size == 1:
+        return signal
+    half = kernel.size // 2
+    padded = np.pad(signal, ((half, half), (0, 0)), mode="edge")
+    return np.stack([np.convolve(padded[:, k], kernel, mode="valid") for k in range(signal.shape[1])], axis=1)
 
 
 @dataclass(frozen=True)
@@ -559,12 +585,18 @@ class Stepper:
             out = solve_support(self.robot, angles, self._constraint(plan, com), self.solver_iterations, self.stride,
                             self.config.limit_margin_rad,
                             max_step=0.25)
+        if self.config.leg_smoothing_s > 0:
+            out[:, self.legs] = _low_pass(out[:, self.legs], self.config.leg_smoothing_s * fps)
         if self.feedforward:
             weight = self.feedforward_weight(plan, fps)
-            ahead = servo_feedforward(self.robot, out, self.placement(plan), self.right_share(plan), fps,
+            sigma = self.config.feedforward_smoothing_s * fps
+            smooth = _low_pass(out, sigma) if sigma > 0 else out
+            ahead = servo_feedforward(self.robot, smooth, self.placement(plan), self.right_share(plan), fps,
                                       frames=np.flatnonzero(weight > 0))
-            out[:, self.legs] += weight[:, None] * ahead[:, self.legs]
+            out[:, self.legs] += weight[:, None] * _low_pass(ahead[:, self.legs], sigma)
             np.clip(out, self.robot.lower, self.robot.upper, out=out)
+        if self.config.dynamics_limited:
+            out[:, self.legs] = limit_dynamics(self.robot, out, fps)[:, self.legs]
         return out
 
     def feedforward_weight(self, plan: StepPlan, fps: float = FPS) -> np.ndarray:

@@ -107,10 +107,28 @@ def test_a_stepping_dance_stands_in_mujoco_and_follows_the_dancer_closer(op2, ba
     planted = DanceStabilizer(op2, base).apply(dance)  # planted feet and the balance filter
     assert np.mean((stepped[:, legs] - dance[:, legs]) ** 2) < np.mean((planted[:, legs] - dance[:, legs]) ** 2)
     assert np.all(stepped >= op2.lower - 1e-12) and np.all(stepped <= op2.upper + 1e-12)
-    # kinematically the feet are where the plan has them (the feedforward aside)
-    plain = Stepper(op2, base, feedforward=False).apply(dance)
-    placed = relative_feet(op2, plain[::5])
-    np.testing.assert_allclose(placed[:, :2], plan.relative()[::5, :2], atol=3e-3)
+    # kinematically the feet are where the plan has them (the feedforward, the low-pass and the
+    # speed limits aside)
+    exact = StepConfig(leg_smoothing_s=0.0, dynamics_limited=False)
+    plain = Stepper(op2, base, exact, feedforward=False).apply(dance)
+    error = np.abs(relative_feet(op2, plain[::5])[:, :2] - plan.relative()[::5, :2])
+    assert np.percentile(error, 99) < 3e-3 and error.max() < 6e-3  # m
+
+
+def test_stepped_legs_keep_the_exporters_speed_limits(op2, base, dance):
+    """The stepped legs already move inside make_safe's velocity and acceleration bounds, so the
+    exported dance is the one simulated; without the limiter the swings and the feedforward break them."""
+    from choreo.safety import SafetyLimits
+
+    limits = SafetyLimits.for_robot(op2)
+    legs = leg_mask(op2)
+    for config, inside in ((StepConfig(), True), (StepConfig(dynamics_limited=False), False)):
+        stepped = Stepper(op2, base, config).apply(dance)[:, legs]
+        speed = np.abs(np.diff(stepped, axis=0)) * FPS
+        acceleration = np.abs(np.diff(stepped, 2, axis=0)) * FPS**2
+        within = (np.all(speed <= limits.velocity[legs] + 1e-6)
+                  and np.all(acceleration <= limits.acceleration[legs] * (1 + 1e-6) + 1e-6))
+        assert within == inside
 
 
 def test_the_feedforward_puts_the_swinging_foot_where_the_plan_has_it(op2, base, dance):
