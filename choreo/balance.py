@@ -169,7 +169,13 @@ def exponential_smoother(signal: np.ndarray, tau_frames: float) -> np.ndarray:
     signal = np.asarray(signal, dtype=np.float64)
     half = int(np.ceil(6.0 * tau_frames))
     kernel = np.exp(-np.abs(np.arange(-half, half + 1)) / tau_frames)
-    kernel /= kernel.sum()
+    return held_convolution(signal, kernel / kernel.sum())
+
+
+def held_convolution(signal: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """(T, K) -> (T, K): each column convolved with the odd-length ``kernel`` (2h + 1,), the
+    signal's first and last values held beyond its ends."""
+    half = kernel.size // 2
     padded = np.pad(signal, ((half, half), (0, 0)), mode="edge")
     return np.stack([np.convolve(padded[:, k], kernel, mode="valid") for k in range(signal.shape[1])], axis=1)
 

@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 
 from choreo.balance import (GRAVITY, Placement, _centroidal_chunked, _Kinematics, _level, _zmp,
-                            exponential_smoother)
+                            exponential_smoother, held_convolution)
 from choreo.robot.model import Robot
 from choreo.robot.stand import support_polygon
 from choreo.safety import limit_dynamics
@@ -113,11 +113,7 @@ def _low_pass(signal: np.ndarray, sigma_frames: float) -> np.ndarray:
     from choreo.generator import gaussian_kernel  # it imports torch
 
     kernel = gaussian_kernel(sigma_frames)
-    if kernel.size == 1:
-        return signal
-    half = kernel.size // 2
-    padded = np.pad(signal, ((half, half), (0, 0)), mode="edge")
-    return np.stack([np.convolve(padded[:, k], kernel, mode="valid") for k in range(signal.shape[1])], axis=1)
+    return signal if kernel.size == 1 else held_convolution(signal, kernel)
 
 
 @dataclass(frozen=True)
@@ -585,14 +581,12 @@ class Stepper:
             out = solve_support(self.robot, angles, self._constraint(plan, com), self.solver_iterations, self.stride,
                             self.config.limit_margin_rad,
                             max_step=0.25)
-        if self.config.leg_smoothing_s > 0:
-            out[:, self.legs] = _low_pass(out[:, self.legs], self.config.leg_smoothing_s * fps)
+        out[:, self.legs] = _low_pass(out[:, self.legs], self.config.leg_smoothing_s * fps)
         if self.feedforward:
             weight = self.feedforward_weight(plan, fps)
             sigma = self.config.feedforward_smoothing_s * fps
-            smooth = _low_pass(out, sigma) if sigma > 0 else out
-            ahead = servo_feedforward(self.robot, smooth, self.placement(plan), self.right_share(plan), fps,
-                                      frames=np.flatnonzero(weight > 0))
+            ahead = servo_feedforward(self.robot, _low_pass(out, sigma), self.placement(plan),
+                                      self.right_share(plan), fps, frames=np.flatnonzero(weight > 0))
             out[:, self.legs] += weight[:, None] * _low_pass(ahead[:, self.legs], sigma)
             np.clip(out, self.robot.lower, self.robot.upper, out=out)
         if self.config.dynamics_limited:

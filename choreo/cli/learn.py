@@ -163,6 +163,7 @@ def evaluate_command(
             table.add_row(name if k == 0 else "", _LABELS[m], _fmt(s["mse"], ".4f"),
                           _percent(s["completion_ratio"], ".2f"), _fmt(s["beat_alignment"], ".3f"),
                           _fmt(s["motion_ratio"], ".2f"), end_section=k == len(shown) - 1)
-    Console().print(table)
-    Console().print("DanceHAT, exported: the DanceHAT dance as 'choreo dance' writes it (inside the joint, "
+    screen = Console()
+    screen.print(table)
+    screen.print("DanceHAT, exported: the DanceHAT dance as 'choreo dance' writes it (inside the joint, "
                     "velocity and acceleration limits; docs/training.md, Metrics).")
