@@ -255,17 +255,18 @@ class DanceStabilizer:
         return out
 
 
-def stabilizer_for(robot: Robot, generator: Any) -> Any:
+def stabilizer_for(robot: Robot, generator: Any, guards: bool = True) -> Any:
     """The stages that a :class:`choreo.generator.Generator`'s config asks for, about its base pose:
     a :class:`choreo.stepping.Stepper` (``step_feet``), else a :class:`DanceStabilizer`
     (``plant_feet``, ``balance_filter``); None when it asks for none or the robot has no legs.
-    Either has ``apply(angles (T, J)) -> (T, J)``."""
+    Either has ``apply(angles (T, J)) -> (T, J)``. ``guards=False`` turns off the stepper's
+    generation-time guards (its knee cap and ZMP guard), as training does."""
     config = generator.config
     if not config.stabilized or not leg_mask(robot).any():
         return None
     base = generator.base_pose.detach().cpu().numpy().astype(np.float64)
     if config.step_feet:
-        from choreo.stepping import Stepper  # it builds on this module
+        from choreo.stepping import TRAINING_STEPS, Stepper  # it builds on this module
 
-        return Stepper(robot, base)
+        return Stepper(robot, base) if guards else Stepper(robot, base, TRAINING_STEPS)
     return DanceStabilizer(robot, base, plant=config.plant_feet, balance=config.balance_filter)

@@ -84,6 +84,14 @@ class StepConfig:
         dynamics_limited: finally keep the legs inside the velocity and acceleration bounds of
             :func:`choreo.safety.make_safe` (its tracker), so that the exported dance is the one
             simulated.
+        knee_margin_rad: the dance's knees (:func:`knee_joints`) are kept this far from the limit
+            they bend towards before planning: in a full squat the solver has no room to move the
+            CoM (0: no cap).
+        zmp_guard_m: after the solve, where the multibody ZMP of the result strays further than this
+            from the plan's (low-passed over ``zmp_guard_sigma_s``), the solver did not converge:
+            the dance's legs are drawn ``zmp_guard_share`` of the way to the base pose over that
+            span (widened by ``zmp_guard_widen_s`` on each side), and the steps are planned and
+            solved again, up to ``zmp_guard_rounds`` times (0: no guard).
     """
 
     swing_s: float = 0.6
@@ -106,6 +114,17 @@ class StepConfig:
     leg_smoothing_s: float = 0.02
     feedforward_smoothing_s: float = 0.03
     dynamics_limited: bool = True
+    knee_margin_rad: float = 0.27
+    zmp_guard_m: float = 0.03
+    zmp_guard_sigma_s: float = 0.05
+    zmp_guard_share: float = 0.4
+    zmp_guard_widen_s: float = 0.5
+    zmp_guard_rounds: int = 2
+
+
+#: The stepper in training: without the generation-time guards (the knee cap, the ZMP guard), so
+#: that G learns from, and D judges, the dances as the stepper plans them.
+TRAINING_STEPS = StepConfig(knee_margin_rad=0.0, zmp_guard_m=0.0)
 
 
 def _low_pass(signal: np.ndarray, sigma_frames: float) -> np.ndarray:
@@ -114,6 +133,46 @@ def _low_pass(signal: np.ndarray, sigma_frames: float) -> np.ndarray:
 
     kernel = gaussian_kernel(sigma_frames)
     return signal if kernel.size == 1 else held_convolution(signal, kernel)
+
+
+def knee_joints(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """The knees: per leg chain, the joint that moves the shin (``robot.toml`` ``[mapping]``
+    ``left_shin``/``right_shin``, whose first body or site it turns).
+
+    Returns:
+        (K,) int joint indices and (K,) float the limit (rad) each knee bends towards: the one
+        farther from 0 (a knee bends one way only). Empty when the mapping names no shin.
+    """
+    m = robot.mj_model
+    names = robot.joint_names
+    knees, limits = [], []
+    for side, chain in (("left", "left_leg"), ("right", "right_leg")):
+        segment = robot.config.mapping.get(f"{side}_shin")
+        if segment is None:
+            continue
+        start = segment[0]
+        if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, start) >= 0:
+            body = m.body(start).id
+        elif mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, start) >= 0:
+            body = int(m.site(start).bodyid[0])
+        else:
+            continue
+        for name in robot.chains.get(chain, ()):
+            if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name) >= 0 and m.joint(name).bodyid[0] == body:
+                j = names.index(name)
+                lower, upper = robot.lower[j], robot.upper[j]
+                knees.append(j)
+                limits.append(upper if abs(upper) >= abs(lower) else lower)
+                break
+    return np.array(knees, dtype=int), np.array(limits, dtype=np.float64)
+
+
+def _widen(mask: np.ndarray, frames: int, sigma_frames: float) -> np.ndarray:
+    """(T,) in [0, 1]: ``mask`` (T,) bool grown by ``frames`` on each side, its edges low-passed."""
+    from scipy.ndimage import maximum_filter1d
+
+    grown = maximum_filter1d(mask.astype(np.float64), size=2 * max(0, int(frames)) + 1, mode="nearest")
+    return np.clip(_low_pass(grown[:, None], sigma_frames)[:, 0], 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -496,6 +555,9 @@ class Stepper:
 
     Attributes:
         last_plan: the :class:`StepPlan` of the last :meth:`apply` (None before).
+        guard_rounds: how many times the last :meth:`apply` solved again (``zmp_guard_m``).
+        last_zmp_error: (T,) m, :meth:`zmp_error` of the last :meth:`apply`'s final solve (None
+            without the guard).
     """
 
     def __init__(self, robot: Robot, base: np.ndarray, config: StepConfig = StepConfig(), iterations: int = 2,
@@ -509,6 +571,9 @@ class Stepper:
         self.stride = int(stride)
         self.solver_iterations = int(solver_iterations)
         self.legs = np.flatnonzero(leg_mask(robot))
+        self.knees, self.knee_limits = knee_joints(robot)
+        self.guard_rounds = 0
+        self.last_zmp_error: np.ndarray | None = None
         self.geometry = FootGeometry(robot, self.base)
         self._kinematics = _Kinematics(robot, self.base)
         still = np.repeat(self.base[None], 5, axis=0)
@@ -569,29 +634,64 @@ class Stepper:
         angles = np.asarray(angles, dtype=np.float64)
         if self.legs.size == 0 or len(angles) < 3:
             return np.clip(angles, self.robot.lower, self.robot.upper)
-        plan = self.plan(angles, fps)
+        source = self.cap_knees(angles)
+        out, plan = self._solve(source, fps)
+        config = self.config
+        self.guard_rounds = 0
+        guarded = config.zmp_guard_m > 0
+        self.last_zmp_error = self.zmp_error(out, plan, fps) if guarded else None
+        for _ in range(config.zmp_guard_rounds if guarded else 0):
+            over = self.last_zmp_error > config.zmp_guard_m
+            if not over.any():
+                break
+            weight = config.zmp_guard_share * _widen(over, round(config.zmp_guard_widen_s * fps), 4 * config.zmp_guard_sigma_s * fps)
+            base = self.base[self.legs]
+            source[:, self.legs] = base + (1.0 - weight)[:, None] * (source[:, self.legs] - base)
+            out, plan = self._solve(source, fps)
+            self.guard_rounds += 1
+            self.last_zmp_error = self.zmp_error(out, plan, fps)
         self.last_plan = plan
-        com = exponential_smoother(plan.zmp, self.tau_s * fps)
-        out = solve_support(self.robot, angles, self._constraint(plan, com), self.solver_iterations, self.stride,
-                            self.config.limit_margin_rad,
-                            max_step=0.25)
-        for _ in range(self.iterations):
-            error = self.zmp(out, plan, fps) - plan.zmp
-            com = com + exponential_smoother(-error, self.tau_s * fps)
-            out = solve_support(self.robot, angles, self._constraint(plan, com), self.solver_iterations, self.stride,
-                            self.config.limit_margin_rad,
-                            max_step=0.25)
-        out[:, self.legs] = _low_pass(out[:, self.legs], self.config.leg_smoothing_s * fps)
+        out[:, self.legs] = _low_pass(out[:, self.legs], config.leg_smoothing_s * fps)
         if self.feedforward:
             weight = self.feedforward_weight(plan, fps)
-            sigma = self.config.feedforward_smoothing_s * fps
+            sigma = config.feedforward_smoothing_s * fps
             ahead = servo_feedforward(self.robot, _low_pass(out, sigma), self.placement(plan),
                                       self.right_share(plan), fps, frames=np.flatnonzero(weight > 0))
             out[:, self.legs] += weight[:, None] * _low_pass(ahead[:, self.legs], sigma)
             np.clip(out, self.robot.lower, self.robot.upper, out=out)
-        if self.config.dynamics_limited:
+        if config.dynamics_limited:
             out[:, self.legs] = limit_dynamics(self.robot, out, fps)[:, self.legs]
         return out
+
+    def cap_knees(self, angles: np.ndarray) -> np.ndarray:
+        """A copy of ``angles`` (T, J) with the knees kept ``knee_margin_rad`` from the limit they bend to."""
+        out = np.array(angles, dtype=np.float64)
+        margin = self.config.knee_margin_rad
+        if margin > 0 and self.knees.size:
+            bound = self.knee_limits - np.sign(self.knee_limits) * margin
+            bent = np.sign(self.knee_limits) * (out[:, self.knees] - bound) > 0
+            out[:, self.knees] = np.where(bent, bound, out[:, self.knees])
+        return out
+
+    def zmp_error(self, angles: np.ndarray, plan: StepPlan, fps: float = FPS) -> np.ndarray:
+        """(T,) m: how far the multibody ZMP of ``angles`` (T, J) is from ``plan``'s, low-passed
+        over ``zmp_guard_sigma_s``."""
+        error = _low_pass(self.zmp(angles, plan, fps) - plan.zmp, self.config.zmp_guard_sigma_s * fps)
+        return np.linalg.norm(error, axis=1)
+
+    def _solve(self, angles: np.ndarray, fps: float) -> tuple[np.ndarray, StepPlan]:
+        """The plan for ``angles`` (T, J) and the legs that follow it (before the low-pass, the
+        feedforward and the speed limits)."""
+        plan = self.plan(angles, fps)
+        com = exponential_smoother(plan.zmp, self.tau_s * fps)
+        out = solve_support(self.robot, angles, self._constraint(plan, com), self.solver_iterations, self.stride,
+                            self.config.limit_margin_rad, max_step=0.25)
+        for _ in range(self.iterations):
+            error = self.zmp(out, plan, fps) - plan.zmp
+            com = com + exponential_smoother(-error, self.tau_s * fps)
+            out = solve_support(self.robot, angles, self._constraint(plan, com), self.solver_iterations, self.stride,
+                                self.config.limit_margin_rad, max_step=0.25)
+        return out, plan
 
     def feedforward_weight(self, plan: StepPlan, fps: float = FPS) -> np.ndarray:
         """(T,) in [0, 1]: 1 while a foot swings, rising and falling over ``feedforward_ramp_s``

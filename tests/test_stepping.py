@@ -10,8 +10,8 @@ from scipy.ndimage import gaussian_filter1d
 from choreo.balance import DanceStabilizer, stabilizer_for
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
-from choreo.stepping import (DOUBLE, LEFT_STANDS, RIGHT_STANDS, FootGeometry, StepConfig, Stepper, plan_steps,
-                             relative_feet)
+from choreo.stepping import (DOUBLE, LEFT_STANDS, RIGHT_STANDS, TRAINING_STEPS, FootGeometry, StepConfig, Stepper,
+                             knee_joints, plan_steps, relative_feet)
 from choreo.support import leg_mask
 from choreo.trajectory import FPS, Trajectory
 from choreo.training.checkpoint import default_checkpoint, load_model
@@ -157,3 +157,54 @@ def test_a_stepping_training_keeps_the_feet_moves_in_g_and_steps_its_dances(op2,
     assert isinstance(stepping.stabilizer, Stepper) and not isinstance(planted.stabilizer, Stepper)
     assert stepping.G.config.step_feet and not stepping.G.config.plant_feet and not stepping.G.config.balance_filter
     assert isinstance(stabilizer_for(op2, stepping.G), Stepper)
+    assert stepping.stabilizer.config == TRAINING_STEPS  # the generation-time guards are off in training
+    assert stabilizer_for(op2, stepping.G).config == StepConfig()
+
+
+@pytest.mark.parametrize("name, knees, limits", [("op2", ["l_knee", "r_knee"], [-2.2689, 2.2689]),
+                                                 ("nao", ["LKneePitch", "RKneePitch"], [2.1125, 2.1201])])
+def test_the_knees_are_the_joints_that_turn_the_shins(name, knees, limits):
+    robot = load_robot(name)
+    index, bends_to = knee_joints(robot)
+    assert [robot.joint_names[j] for j in index] == knees
+    np.testing.assert_allclose(bends_to, limits)
+
+
+def test_the_knee_cap_keeps_a_squat_off_the_knee_limits(op2, base, dance):
+    stepper = Stepper(op2, base)
+    knees, limits = stepper.knees, stepper.knee_limits
+    squat = dance.copy()
+    squat[:, knees] = np.linspace(0.0, 1.0, len(squat))[:, None] * limits  # down to the limits
+    capped = stepper.cap_knees(squat)
+    margin = stepper.config.knee_margin_rad
+    assert np.all(np.abs(capped[:, knees]) <= np.abs(limits) - margin + 1e-12)
+    shallow = np.abs(squat[:, knees]) <= np.abs(limits) - margin
+    np.testing.assert_array_equal(capped[:, knees][shallow], squat[:, knees][shallow])
+    others = np.setdiff1d(np.arange(op2.dof), knees)
+    np.testing.assert_array_equal(capped[:, others], squat[:, others])
+    assert np.array_equal(Stepper(op2, base, TRAINING_STEPS).cap_knees(squat), squat)
+
+
+def test_the_zmp_guard_calms_the_legs_where_the_solver_loses_the_zmp(op2, base, dance, shared):
+    """15 s of a Waltz dancer's p^H (25 s in, its legs as the fixture's): the first solve's ZMP
+    strays metres from the plan and the dance falls; the guard calms the legs there, solves
+    again, and the robot stands. A dance the solver follows is left exactly as it was."""
+    human = load_many([shared / "reference" / "dance" / "tang2018" / "DANCE_W_8"], op2)[0].crop(25.0, 15.0).angles
+    legs = leg_mask(op2)
+    waltz = human.copy()
+    fade = np.clip(np.arange(len(waltz)) / FPS, 0.0, 1.0)[:, None]
+    fade = fade * fade * (3 - 2 * fade)
+    waltz[:, legs] = base[legs] + fade * gaussian_filter1d(human[:, legs] - base[legs], 10.0, axis=0, mode="nearest")
+    waltz = np.clip(waltz, op2.lower, op2.upper)
+    unguarded, guarded = Stepper(op2, base, StepConfig(zmp_guard_m=0.0)), Stepper(op2, base)
+    plain, calmed = unguarded.apply(waltz), guarded.apply(waltz)
+    threshold = guarded.config.zmp_guard_m
+    assert unguarded.zmp_error(*unguarded._solve(unguarded.cap_knees(waltz), FPS)).max() > 10 * threshold
+    assert guarded.guard_rounds >= 1 and guarded.last_zmp_error.max() <= threshold
+    with Simulator(op2, nthread=1) as sim:
+        assert sim.play(Trajectory.from_fps(op2.joint_names, plain)).fell
+        assert not sim.play(Trajectory.from_fps(op2.joint_names, calmed)).fell
+    assert np.all(calmed >= op2.lower - 1e-12) and np.all(calmed <= op2.upper + 1e-12)
+    followed = Stepper(op2, base)
+    np.testing.assert_array_equal(followed.apply(dance), Stepper(op2, base, TRAINING_STEPS).apply(dance))
+    assert followed.guard_rounds == 0

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
 from choreo.errors import ChoreoError
 
@@ -81,6 +82,4 @@ def _smooth(times: np.ndarray, xy: np.ndarray, window_s: float) -> np.ndarray:
         return xy.copy()
     step = float(np.median(np.diff(times)))
     half = max(1, int(round(window_s / step / 2)))
-    padded = np.pad(xy, ((half, half), (0, 0)), mode="edge")
-    kernel = np.ones(2 * half + 1) / (2 * half + 1)
-    return np.stack([np.convolve(padded[:, k], kernel, mode="valid") for k in range(2)], axis=1)
+    return uniform_filter1d(np.asarray(xy, dtype=np.float64), 2 * half + 1, axis=0, mode="nearest")

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 from PIL import Image, ImageDraw
 
 from choreo.errors import MotionError
@@ -101,6 +102,5 @@ def _bone_color(a: str, b: str) -> tuple[int, int, int]:
 
 
 def _moving_average(x: np.ndarray, window: int) -> np.ndarray:
-    half = max(1, window // 2)
-    padded = np.pad(x, half, mode="edge")
-    return np.convolve(padded, np.ones(2 * half + 1) / (2 * half + 1), mode="valid")
+    """Centred moving average of ``x`` (N,) over ``window`` samples (made odd; the ends held)."""
+    return uniform_filter1d(np.asarray(x, dtype=np.float64), 2 * max(1, window // 2) + 1, mode="nearest")

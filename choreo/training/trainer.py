@@ -303,7 +303,7 @@ class Trainer:
             if cfg.double_support and not cfg.step_feet:  # a stepping G keeps the feet's moves
                 self.G.set_support(support_projector(robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
-        self.stabilizer = stabilizer_for(robot, self.G)
+        self.stabilizer = stabilizer_for(robot, self.G, guards=False)
         self.saved_epochs = self.done_epochs
 
     def _stability_songs(self) -> list[np.ndarray]:
