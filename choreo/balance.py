@@ -188,6 +188,12 @@ class BalanceFilter:
         reference: (J,) rad, the pose the dance moves about (G's base pose): its soles flat and
             coplanar, its ZMP the target, its Jacobians the map from CoM shifts to leg angles.
         iterations: correction passes (each measures the ZMP of the dance corrected so far).
+
+    Attributes:
+        max_error_m: the ZMP error a correction acts on is clipped to this length (m; the robot's
+            height). Where a motion's vertical acceleration nears -g the ZMP is undefined, and
+            measured it spikes by metres: smoothed, one such frame moved NAO's CoM by half a metre
+            and its legs by a radian.
     """
 
     def __init__(self, robot: Robot, reference: np.ndarray, iterations: int = 1) -> None:
@@ -204,6 +210,7 @@ class BalanceFilter:
         self.target = _zmp(self._kinematics, still, FPS)[2]
         height = _centroidal_chunked(self._kinematics, still, FPS)[0][2, 2]
         self.tau_s = float(np.sqrt(height / GRAVITY))
+        self.max_error_m = robot.height_m
 
     def zmp(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
         """The ZMP (T, 2) m of ``angles`` (T, J) (:func:`zero_moment_point`)."""
@@ -217,6 +224,8 @@ class BalanceFilter:
             return out
         for _ in range(self.iterations):
             error = self.zmp(out, fps) - self.target
+            size = np.linalg.norm(error, axis=1, keepdims=True)
+            error *= np.minimum(1.0, self.max_error_m / np.maximum(size, 1e-12))
             shift = exponential_smoother(-error, self.tau_s * fps)  # (T, 2) m
             out[:, self.legs] += shift @ self.com_to_legs.T
             np.clip(out, self.robot.lower, self.robot.upper, out=out)

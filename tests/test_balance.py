@@ -170,3 +170,34 @@ def test_zmp_frame_is_the_resting_robots(name):
     kin = balance._kinematics
     computed = kin.foot_rotation.T[:2, :2] @ (balance.target - kin.foot_position[:2])
     np.testing.assert_allclose(computed, measured, atol=0.006)
+
+
+def test_a_zmp_spike_does_not_throw_the_legs(nao, shared):
+    """The shipped NAO model on the first 10 s of a Waltz it never saw: where the motion's vertical
+    acceleration nears -g its ZMP spikes by metres; unclipped, the filter turns that into leg
+    moves of a radian and the robot falls 0.5 s in. Clipped to the robot's height, it stands."""
+    from choreo.features import features_for_file
+    from choreo.training.checkpoint import default_checkpoint, load_model
+
+    g = load_model(default_checkpoint("nao"), nao).generator("dancehat")
+    base = g.base_pose.double().numpy()
+    plain = Generator(GeneratorConfig.from_dict({**g.config.to_dict(), "balance_filter": False, "plant_feet": False}),
+                      nao.lower, nao.upper, base_pose=base)
+    plain.load_state_dict(g.state_dict())
+    features = features_for_file(shared / "reference" / "dance" / "tang2018" / "DANCE_W_14" / "audio.mp3").values[:1000]
+    raw = generate_angles(plain, features)
+    stages = DanceStabilizer(nao, base)
+    filter_ = stages.balance
+    planted = plant_feet(nao, raw, base, stride=4)
+    error = np.linalg.norm(filter_.zmp(planted) - filter_.target, axis=1)
+    assert error.max() > 10 * filter_.max_error_m  # the spike is there
+    clipped = stages.apply(raw)
+    np.testing.assert_array_equal(clipped, generate_angles(g, features, robot=nao))  # what the model dances
+    filter_.max_error_m = np.inf
+    unclipped = stages.apply(raw)
+    legs = leg_mask(nao)
+    assert np.abs(unclipped[:, legs] - planted[:, legs]).max() > 0.5
+    assert np.abs(clipped[:, legs] - planted[:, legs]).max() < 0.3
+    with Simulator(nao, nthread=1) as sim:
+        kept, thrown = sim.play_many([Trajectory.from_fps(nao.joint_names, a) for a in (clipped, unclipped)])
+    assert not kept.fell and thrown.fell
