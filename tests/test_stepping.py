@@ -33,12 +33,17 @@ def base(op2) -> np.ndarray:
 def dance(op2, base, shared) -> np.ndarray:
     """20 s of a Rumba dancer's p^H on OP2, its legs low-passed (0.1 s) and faded in over 1 s as G's are."""
     human = load_many([shared / "reference" / "dance" / "tang2018" / "DANCE_C_2"], op2)[0].crop(10.0, 20.0).angles
-    legs = leg_mask(op2)
+    return _with_gs_legs(op2, base, human)
+
+
+def _with_gs_legs(robot, base: np.ndarray, human: np.ndarray) -> np.ndarray:
+    """``human`` (T, J) with its legs as G's are: about ``base``, low-passed (0.1 s), faded in over 1 s."""
+    legs = leg_mask(robot)
     out = human.copy()
     fade = np.clip(np.arange(len(out)) / FPS, 0.0, 1.0)[:, None]
     fade = fade * fade * (3 - 2 * fade)
     out[:, legs] = base[legs] + fade * gaussian_filter1d(human[:, legs] - base[legs], 10.0, axis=0, mode="nearest")
-    return np.clip(out, op2.lower, op2.upper)
+    return np.clip(out, robot.lower, robot.upper)
 
 
 def _played_feet(robot, angles: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -190,12 +195,7 @@ def test_the_zmp_guard_calms_the_legs_where_the_solver_loses_the_zmp(op2, base, 
     strays metres from the plan and the dance falls; the guard calms the legs there, solves
     again, and the robot stands. A dance the solver follows is left exactly as it was."""
     human = load_many([shared / "reference" / "dance" / "tang2018" / "DANCE_W_8"], op2)[0].crop(25.0, 15.0).angles
-    legs = leg_mask(op2)
-    waltz = human.copy()
-    fade = np.clip(np.arange(len(waltz)) / FPS, 0.0, 1.0)[:, None]
-    fade = fade * fade * (3 - 2 * fade)
-    waltz[:, legs] = base[legs] + fade * gaussian_filter1d(human[:, legs] - base[legs], 10.0, axis=0, mode="nearest")
-    waltz = np.clip(waltz, op2.lower, op2.upper)
+    waltz = _with_gs_legs(op2, base, human)
     unguarded, guarded = Stepper(op2, base, StepConfig(zmp_guard_m=0.0)), Stepper(op2, base)
     plain, calmed = unguarded.apply(waltz), guarded.apply(waltz)
     threshold = guarded.config.zmp_guard_m
