@@ -24,6 +24,10 @@ who steps, turns a foot out or shuffles: on OP2 that is most of what is left bet
    early and tilted. The legs are low-passed before it, and finally kept inside the exporter's
    velocity and acceleration bounds (:func:`choreo.safety.limit_dynamics`), so that what is
    simulated is what :func:`choreo.safety.make_safe` exports.
+4. Two guards act when a dance is generated (not in training, :data:`TRAINING_STEPS`): the
+   dance's knees kept off the limit they bend to (:func:`knee_joints`), and where the solve's
+   ZMP strays from the plan, the dance's legs drawn towards the base pose and the steps solved
+   again (``StepConfig.zmp_guard_m``).
 
 Angles are the robot's J joints (``robot.joint_names`` order), rad, at ``fps`` frames/s. Foot
 poses are the foot bodies' origins with *level* frames (the sole's frame, turned to be level):
