@@ -94,8 +94,9 @@ class StepConfig:
         zmp_guard_m: after the solve, where the multibody ZMP of the result strays further than this
             from the plan's (low-passed over ``zmp_guard_sigma_s``), the solver did not converge:
             the dance's legs are drawn ``zmp_guard_share`` of the way to the base pose over that
-            span (widened by ``zmp_guard_widen_s`` on each side), and the steps are planned and
-            solved again, up to ``zmp_guard_rounds`` times (0: no guard).
+            span (widened by ``zmp_guard_widen_s`` on each side, its edges low-passed with sigma
+            ``4 zmp_guard_sigma_s``), and the steps are planned and solved again, up to
+            ``zmp_guard_rounds`` times (0: no guard; with rounds 0 the error is still measured).
     """
 
     swing_s: float = 0.6

@@ -196,10 +196,10 @@ def test_the_zmp_guard_calms_the_legs_where_the_solver_loses_the_zmp(op2, base, 
     again, and the robot stands. A dance the solver follows is left exactly as it was."""
     human = load_many([shared / "reference" / "dance" / "tang2018" / "DANCE_W_8"], op2)[0].crop(25.0, 15.0).angles
     waltz = _with_gs_legs(op2, base, human)
-    unguarded, guarded = Stepper(op2, base, StepConfig(zmp_guard_m=0.0)), Stepper(op2, base)
+    unguarded, guarded = Stepper(op2, base, StepConfig(zmp_guard_rounds=0)), Stepper(op2, base)
     plain, calmed = unguarded.apply(waltz), guarded.apply(waltz)
     threshold = guarded.config.zmp_guard_m
-    assert unguarded.zmp_error(*unguarded._solve(unguarded.cap_knees(waltz), FPS)).max() > 10 * threshold
+    assert unguarded.guard_rounds == 0 and unguarded.last_zmp_error.max() > 10 * threshold  # the first solve's
     assert guarded.guard_rounds >= 1 and guarded.last_zmp_error.max() <= threshold
     with Simulator(op2, nthread=1) as sim:
         assert sim.play(Trajectory.from_fps(op2.joint_names, plain)).fell
