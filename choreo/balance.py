@@ -27,6 +27,7 @@ positions in m in the world frame of ``robot.data_at(reference)`` (z up, floor a
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import mujoco
@@ -73,13 +74,18 @@ class _Kinematics:
         ``placement`` (body ids (T,), rotations (T, 3, 3), positions (T, 3)) puts frame t's body
         ``ids[t]`` (a foot that stands) where it says; by default the left foot stays where the
         reference has it."""
+        return self.bodies_many(angles, [placement])[0]
+
+    def bodies_many(self, angles: np.ndarray,
+                    placements: Sequence[Placement | None]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`bodies` for each of ``placements``, from one kinematics pass over ``angles`` (T, J)."""
         m, d = self.model, self.data
         T, B = len(angles), m.nbody - 1
         positions = np.empty((T, B, 3))
         rotations = np.empty((T, B, 9))
-        ids = np.full(T, self.foot) if placement is None else np.asarray(placement[0])
-        foot_rotation = np.empty((T, 9))
-        foot_position = np.empty((T, 3))
+        ids = [np.full(T, self.foot) if p is None else np.asarray(p[0]) for p in placements]
+        foot_rotation = np.empty((len(ids), T, 9))
+        foot_position = np.empty((len(ids), T, 3))
         ctrl = self.robot.ctrl_from_angles(angles)
         index = self.robot.qpos_index
         d.qpos[:] = m.qpos0
@@ -87,22 +93,26 @@ class _Kinematics:
             d.qpos[index] = ctrl[t]
             mujoco.mj_kinematics(m, d)
             positions[t], rotations[t] = d.xipos[1:], d.ximat[1:]
-            foot_rotation[t], foot_position[t] = d.xmat[ids[t]], d.xpos[ids[t]]
-        world_rotation = self.foot_rotation if placement is None else placement[1]
-        world_position = self.foot_position if placement is None else placement[2]
-        to_world = world_rotation @ foot_rotation.reshape(T, 3, 3).transpose(0, 2, 1)  # (T, 3, 3)
-        offset = world_position - np.einsum("tij,tj->ti", to_world, foot_position)
-        positions = positions @ to_world.transpose(0, 2, 1) + offset[:, None]
-        return positions, to_world[:, None] @ rotations.reshape(T, B, 3, 3)
+            for k, foot in enumerate(ids):
+                foot_rotation[k, t], foot_position[k, t] = d.xmat[foot[t]], d.xpos[foot[t]]
+        rotations = rotations.reshape(T, B, 3, 3)
+        out = []
+        for k, p in enumerate(placements):
+            world_rotation = self.foot_rotation if p is None else p[1]
+            world_position = self.foot_position if p is None else p[2]
+            to_world = world_rotation @ foot_rotation[k].reshape(T, 3, 3).transpose(0, 2, 1)  # (T, 3, 3)
+            offset = world_position - np.einsum("tij,tj->ti", to_world, foot_position[k])
+            out.append((positions @ to_world.transpose(0, 2, 1) + offset[:, None], to_world[:, None] @ rotations))
+        return out
 
 
-def _centroidal(kin: _Kinematics, angles: np.ndarray, fps: float,
-                placement: Placement | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _centroidal(kin: _Kinematics, positions: np.ndarray, rotations: np.ndarray,
+                fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """CoM (T, 3) and angular momentum about it (T, 3) of body CoMs (T, B, 3) and frames (T, B, 3, 3)."""
     dt = 1.0 / fps
-    positions, rotations = kin.bodies(angles, placement)
     weights = kin.mass[None, :, None]
     com = (weights * positions).sum(1) / kin.mass.sum()
-    if len(angles) < 2:
+    if len(positions) < 2:
         return com, np.zeros_like(com)
     velocity = np.gradient(positions, dt, axis=0)
     com_velocity = np.gradient(com, dt, axis=0)
@@ -117,20 +127,21 @@ def _centroidal(kin: _Kinematics, angles: np.ndarray, fps: float,
 
 
 def _centroidal_chunked(kin: _Kinematics, angles: np.ndarray, fps: float,
-                        placement: Placement | None = None) -> tuple[np.ndarray, np.ndarray]:
+                        placements: Sequence[Placement | None] = (None,)) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per placement, the CoM (T, 3) and angular momentum (T, 3) of ``angles`` (T, J), in chunks."""
     T = len(angles)
-    com, momentum = np.empty((T, 3)), np.empty((T, 3))
+    out = [(np.empty((T, 3)), np.empty((T, 3))) for _ in placements]
     for start in range(0, T, _CHUNK):
         stop = min(T, start + _CHUNK)
         lo, hi = max(0, start - 1), min(T, stop + 1)  # one frame each side for the differences
-        part = None if placement is None else tuple(a[lo:hi] for a in placement)
-        c, L = _centroidal(kin, angles[lo:hi], fps, part)
-        com[start:stop], momentum[start:stop] = c[start - lo:stop - lo], L[start - lo:stop - lo]
-    return com, momentum
+        parts = [None if p is None else tuple(a[lo:hi] for a in p) for p in placements]
+        for (com, momentum), (positions, rotations) in zip(out, kin.bodies_many(angles[lo:hi], parts)):
+            c, L = _centroidal(kin, positions, rotations, fps)
+            com[start:stop], momentum[start:stop] = c[start - lo:stop - lo], L[start - lo:stop - lo]
+    return out
 
 
-def _zmp(kin: _Kinematics, angles: np.ndarray, fps: float, placement: Placement | None = None) -> np.ndarray:
-    com, momentum = _centroidal_chunked(kin, angles, fps, placement)
+def _zmp_of(kin: _Kinematics, com: np.ndarray, momentum: np.ndarray, fps: float) -> np.ndarray:
     if len(com) < 3:
         return com[:, :2].copy()
     dt = 1.0 / fps
@@ -143,6 +154,16 @@ def _zmp(kin: _Kinematics, angles: np.ndarray, fps: float, placement: Placement 
     return np.stack([x, y], axis=1)
 
 
+def _zmp_many(kin: _Kinematics, angles: np.ndarray, fps: float,
+              placements: Sequence[Placement | None]) -> list[np.ndarray]:
+    """The ZMP (T, 2) of ``angles`` (T, J) under each of ``placements`` (one kinematics pass)."""
+    return [_zmp_of(kin, com, momentum, fps) for com, momentum in _centroidal_chunked(kin, angles, fps, placements)]
+
+
+def _zmp(kin: _Kinematics, angles: np.ndarray, fps: float, placement: Placement | None = None) -> np.ndarray:
+    return _zmp_many(kin, angles, fps, [placement])[0]
+
+
 def _reference(robot: Robot, reference: np.ndarray | None) -> np.ndarray:
     return robot.stand_pose if reference is None else np.asarray(reference, dtype=np.float64)
 
@@ -153,7 +174,7 @@ def centroidal_motion(robot: Robot, angles: np.ndarray, reference: np.ndarray | 
     the left foot held where it is in ``reference`` (J,) (default: the stand pose) on the floor.
     Velocities are central differences; long songs are done in chunks (same result)."""
     kin = _Kinematics(robot, _reference(robot, reference))
-    return _centroidal_chunked(kin, np.asarray(angles, dtype=np.float64), fps)
+    return _centroidal_chunked(kin, np.asarray(angles, dtype=np.float64), fps)[0]
 
 
 def zero_moment_point(robot: Robot, angles: np.ndarray, reference: np.ndarray | None = None,
@@ -208,7 +229,7 @@ class BalanceFilter:
         self.com_to_legs = null @ np.linalg.pinv(com @ null)  # (L, 2) rad per m of CoM shift
         still = np.repeat(self.reference[None], 5, axis=0)
         self.target = _zmp(self._kinematics, still, FPS)[2]
-        height = _centroidal_chunked(self._kinematics, still, FPS)[0][2, 2]
+        height = _centroidal_chunked(self._kinematics, still, FPS)[0][0][2, 2]
         self.tau_s = float(np.sqrt(height / GRAVITY))
         self.max_error_m = robot.height_m
 

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from choreo.balance import (GRAVITY, Placement, _centroidal_chunked, _Kinematics, _level, _zmp,
+from choreo.balance import (GRAVITY, Placement, _centroidal_chunked, _Kinematics, _level, _zmp, _zmp_many,
                             exponential_smoother, held_convolution)
 from choreo.robot.model import Robot
 from choreo.robot.stand import support_polygon
@@ -588,7 +588,7 @@ class Stepper:
         c, s = np.cos(g.left[3]), np.sin(g.left[3])
         d = rest_zmp - middle
         self.zmp_offset = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-        self.tau_s = float(np.sqrt(_centroidal_chunked(self._kinematics, still, FPS)[0][2, 2] / GRAVITY))
+        self.tau_s = float(np.sqrt(_centroidal_chunked(self._kinematics, still, FPS)[0][0][2, 2] / GRAVITY))
 
     def plan(self, angles: np.ndarray, fps: float = FPS) -> StepPlan:
         """The :class:`StepPlan` for ``angles`` (T, J)."""
@@ -629,10 +629,10 @@ class Stepper:
         (no jump where the standing foot changes, should the feet be a little off the plan)."""
         angles = np.asarray(angles, dtype=np.float64)
         share = self.right_share(plan)[:, None]
-        by_left = _zmp(self._kinematics, angles, fps, self.placement(plan, 0))
         if not (share > 0).any():
-            return by_left
-        return (1.0 - share) * by_left + share * _zmp(self._kinematics, angles, fps, self.placement(plan, 1))
+            return _zmp(self._kinematics, angles, fps, self.placement(plan, 0))
+        by_left, by_right = _zmp_many(self._kinematics, angles, fps, [self.placement(plan, 0), self.placement(plan, 1)])
+        return (1.0 - share) * by_left + share * by_right
 
     def apply(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
         """``angles`` (T, J) rad with the legs stepping: inside the joint limits."""
