@@ -49,12 +49,12 @@ def train_command(
     channels: int | None = typer.Option(None, "--channels", min=4,
                                         help="Width of G's convolutions (default 64; a new training only)."),
     smooth_leg_targets: bool = typer.Option(False, "--smooth-leg-targets",
-                                            help="Fit G's legs to p^H through G's own leg filter (the shipped NAO "
-                                                 "model; a new training only)."),
+                                            help="Fit G's legs to p^H through G's own leg filter (the shipped "
+                                                 "models; a new training only)."),
     step_feet: bool = typer.Option(False, "--step-feet",
-                                   help="Let the feet step where G's go (choreo.stepping; nearer the dancer than the "
-                                        "planted feet of the shipped models, but it falls more on new songs: "
-                                        "docs/training.md; a new training only)."),
+                                   help="Let the feet step where G's go (choreo.stepping; the shipped OP2 model): nearer "
+                                        "the dancer than planted feet (the shipped NAO model), but it falls more "
+                                        "on new songs (docs/training.md; a new training only)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
     force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
     seed: int = typer.Option(0, "--seed", help="Random seed (the same seed gives the same model)."),

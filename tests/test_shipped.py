@@ -1,0 +1,35 @@
+"""The shipped checkpoints (checkpoints/*/CARD.md): on the training dances where their MSE is highest,
+G's dance stands to the end in MuJoCo and is as near the human dance as the card says."""
+
+from __future__ import annotations
+
+import pytest
+
+from choreo.generator import generate_angles
+from choreo.paths import builtin_checkpoints_dir, shared_dir
+from choreo.robot import load_robot
+from choreo.simulation import Simulator
+from choreo.training import metrics
+from choreo.training.checkpoint import MODEL_FILE, load_model
+from choreo.training.data import load_many
+from choreo.trajectory import Trajectory
+
+#: per-dance DanceHAT MSE (rad^2) from the cards' "Per dance" lines
+CARD_MSE = {
+    "nao": {"DANCE_R_3": 0.0255, "DANCE_R_7": 0.0246},
+    "op2": {"DANCE_R_3": 0.0256, "DANCE_C_4": 0.0257},
+}
+
+
+@pytest.mark.parametrize("robot_name", sorted(CARD_MSE))
+def test_shipped_model_stands_at_its_cards_mse(robot_name):
+    robot = load_robot(robot_name)
+    g = load_model(builtin_checkpoints_dir() / robot_name / MODEL_FILE, robot).generator("dancehat")
+    root = shared_dir() / "reference" / "dance" / "tang2018"
+    dances = load_many([root / name for name in CARD_MSE[robot_name]], robot)
+    dances_generated = [generate_angles(g, d.features, robot=robot) for d in dances]
+    with Simulator(robot) as sim:
+        runs = sim.play_many([Trajectory.from_fps(robot.joint_names, a) for a in dances_generated])
+    for dance, angles, run in zip(dances, dances_generated, runs):
+        assert run.fall_time_s is None, f"{dance.name} fell at {run.fall_time_s} s ({run.fall_reason})"
+        assert metrics.mse(angles, dance.angles) == pytest.approx(CARD_MSE[robot_name][dance.name], abs=1e-4)
