@@ -229,8 +229,8 @@ class BalanceFilter:
         self.com_to_legs = null @ np.linalg.pinv(com @ null)  # (L, 2) rad per m of CoM shift
         still = np.repeat(self.reference[None], 5, axis=0)
         self.target = _zmp(self._kinematics, still, FPS)[2]
-        height = _centroidal_chunked(self._kinematics, still, FPS)[0][0][2, 2]
-        self.tau_s = float(np.sqrt(height / GRAVITY))
+        com, _ = _centroidal_chunked(self._kinematics, still, FPS)[0]
+        self.tau_s = float(np.sqrt(com[2, 2] / GRAVITY))
         self.max_error_m = robot.height_m
 
     def zmp(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:

@@ -588,7 +588,8 @@ class Stepper:
         c, s = np.cos(g.left[3]), np.sin(g.left[3])
         d = rest_zmp - middle
         self.zmp_offset = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-        self.tau_s = float(np.sqrt(_centroidal_chunked(self._kinematics, still, FPS)[0][0][2, 2] / GRAVITY))
+        com, _ = _centroidal_chunked(self._kinematics, still, FPS)[0]
+        self.tau_s = float(np.sqrt(com[2, 2] / GRAVITY))
 
     def plan(self, angles: np.ndarray, fps: float = FPS) -> StepPlan:
         """The :class:`StepPlan` for ``angles`` (T, J)."""
