@@ -97,6 +97,7 @@ class StepConfig:
             span (widened by ``zmp_guard_widen_s`` on each side, its edges low-passed with sigma
             ``4 zmp_guard_sigma_s``), and the steps are planned and solved again, up to
             ``zmp_guard_rounds`` times (0: no guard; with rounds 0 the error is still measured).
+            Only the frames the change can reach are solved again (the same result to 1e-10 rad).
     """
 
     swing_s: float = 0.6
@@ -180,6 +181,47 @@ def _widen(mask: np.ndarray, frames: int, sigma_frames: float) -> np.ndarray:
     return np.clip(_low_pass(grown[:, None], sigma_frames)[:, 0], 0.0, 1.0)
 
 
+def _changed_frames(source: np.ndarray, other: np.ndarray, plan: StepPlan, other_plan: StepPlan,
+                    tolerance: float = 1e-9) -> np.ndarray:
+    """(T,) bool: the frames where two dances (T, J) or their plans differ. The plans are compared
+    as the solver sees them, in the left foot's frame: a step made differently moves the world
+    poses of every later frame, not the feet relative to each other or the ZMP relative to them."""
+    def local(p: StepPlan) -> np.ndarray:
+        d = p.zmp - p.left[:, :2]
+        c, s = np.cos(p.left[:, 3]), np.sin(p.left[:, 3])
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+
+    relative = np.abs(_wrap(plan.relative() - other_plan.relative())).max(axis=1) > tolerance
+    zmp = np.abs(local(plan) - local(other_plan)).max(axis=1) > tolerance
+    return (source != other).any(axis=1) | (plan.support != other_plan.support) | relative | zmp
+
+
+def _grown(mask: np.ndarray, frames: int) -> np.ndarray:
+    """(T,) bool ``mask`` grown by ``frames`` on each side."""
+    from scipy.ndimage import maximum_filter1d
+
+    return maximum_filter1d(mask.astype(np.uint8), size=2 * frames + 1, mode="constant") > 0
+
+
+def _patched(previous: np.ndarray, changed: np.ndarray, reach: int, align: int, compute) -> np.ndarray:
+    """``previous`` (T, ...) with the frames within ``reach`` of ``changed`` (T,) bool recomputed:
+    ``compute(a, b)`` gives frames [a, b) computed alone, and is called on spans that hold ``reach``
+    more frames on each side (starting at a multiple of ``align``), so that its edges do not count.
+    Equal to computing everything when a frame's result depends only on inputs within ``reach``."""
+    out = previous.copy()
+    if not changed.any():
+        return out
+    need = _grown(changed, reach)
+    span = _grown(need, reach)
+    edges = np.flatnonzero(np.diff(np.r_[0, span.astype(np.int8), 0]))
+    for a, b in zip(edges[::2], edges[1::2]):
+        a -= a % align
+        part = compute(a, b)
+        keep = need[a:b]
+        out[a:b][keep] = part[keep]
+    return out
+
+
 @dataclass(frozen=True)
 class StepPlan:
     """Where the feet are, frame by frame.
@@ -204,6 +246,10 @@ class StepPlan:
     def relative(self) -> np.ndarray:
         """(T, 4) the right foot's pose in the left foot's level frame: x, y, z m and yaw rad."""
         return _between(self.left, self.right)
+
+    def frames(self, start: int, stop: int) -> StepPlan:
+        """The plan of frames [start, stop)."""
+        return StepPlan(self.support[start:stop], self.left[start:stop], self.right[start:stop], self.zmp[start:stop])
 
 
 def _rz(yaw: np.ndarray) -> np.ndarray:
@@ -641,7 +687,8 @@ class Stepper:
         if self.legs.size == 0 or len(angles) < 3:
             return np.clip(angles, self.robot.lower, self.robot.upper)
         source = self.cap_knees(angles)
-        out, plan = self._solve(source, fps)
+        plan = self.plan(source, fps)
+        out = self._solve(source, plan, fps)
         config = self.config
         self.guard_rounds = 0
         guarded = config.zmp_guard_m > 0
@@ -652,10 +699,18 @@ class Stepper:
                 break
             weight = config.zmp_guard_share * _widen(over, round(config.zmp_guard_widen_s * fps), 4 * config.zmp_guard_sigma_s * fps)
             base = self.base[self.legs]
-            source[:, self.legs] = base + (1.0 - weight)[:, None] * (source[:, self.legs] - base)
-            out, plan = self._solve(source, fps)
+            calmed = source.copy()
+            calmed[:, self.legs] = base + (1.0 - weight)[:, None] * (source[:, self.legs] - base)
+            new_plan = self.plan(calmed, fps)
+            # only what the change can reach is solved again; elsewhere the result would be the same
+            changed = _changed_frames(source, calmed, plan, new_plan)
+            out = _patched(out, changed, self._solve_reach(fps), self.stride,
+                           lambda a, b: self._solve(calmed[a:b], new_plan.frames(a, b), fps))
+            error_reach = 4 + int(np.ceil(3.0 * config.zmp_guard_sigma_s * fps))
+            self.last_zmp_error = _patched(self.last_zmp_error, _grown(changed, self._solve_reach(fps)), error_reach, 1,
+                                           lambda a, b: self.zmp_error(out[a:b], new_plan.frames(a, b), fps))
+            source, plan = calmed, new_plan
             self.guard_rounds += 1
-            self.last_zmp_error = self.zmp_error(out, plan, fps)
         self.last_plan = plan
         out[:, self.legs] = _low_pass(out[:, self.legs], config.leg_smoothing_s * fps)
         if self.feedforward:
@@ -685,10 +740,15 @@ class Stepper:
         error = _low_pass(self.zmp(angles, plan, fps) - plan.zmp, self.config.zmp_guard_sigma_s * fps)
         return np.linalg.norm(error, axis=1)
 
-    def _solve(self, angles: np.ndarray, fps: float) -> tuple[np.ndarray, StepPlan]:
-        """The plan for ``angles`` (T, J) and the legs that follow it (before the low-pass, the
-        feedforward and the speed limits)."""
-        plan = self.plan(angles, fps)
+    def _solve_reach(self, fps: float) -> int:
+        """Frames over which a change of the input or the plan can move :meth:`_solve`'s result:
+        per ZMP pass the CoM smoother's half-width, the solve's stride and the ZMP's differences."""
+        smoother = int(np.ceil(6.0 * self.tau_s * fps))
+        return (self.iterations + 1) * (smoother + self.stride + 4)
+
+    def _solve(self, angles: np.ndarray, plan: StepPlan, fps: float) -> np.ndarray:
+        """The legs of ``angles`` (T, J) that follow ``plan`` (before the low-pass, the feedforward
+        and the speed limits)."""
         com = exponential_smoother(plan.zmp, self.tau_s * fps)
         out = solve_support(self.robot, angles, self._constraint(plan, com), self.solver_iterations, self.stride,
                             self.config.limit_margin_rad, max_step=0.25)
@@ -697,7 +757,7 @@ class Stepper:
             com = com + exponential_smoother(-error, self.tau_s * fps)
             out = solve_support(self.robot, angles, self._constraint(plan, com), self.solver_iterations, self.stride,
                                 self.config.limit_margin_rad, max_step=0.25)
-        return out, plan
+        return out
 
     def feedforward_weight(self, plan: StepPlan, fps: float = FPS) -> np.ndarray:
         """(T,) in [0, 1]: 1 while a foot swings, rising and falling over ``feedforward_ramp_s``

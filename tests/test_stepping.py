@@ -120,6 +120,28 @@ def test_a_stepping_dance_stands_in_mujoco_and_follows_the_dancer_closer(op2, ba
     assert np.percentile(error, 99) < 3e-3 and error.max() < 6e-3  # m
 
 
+def test_a_guard_round_solves_again_only_what_the_calmed_legs_reach(op2, base, dance):
+    """The guard calms the legs in places; solving again only the frames that change can reach
+    (the plan compared in the left foot's frame) gives what solving the whole dance again gives."""
+    from choreo.stepping import _changed_frames, _grown, _patched
+
+    stepper = Stepper(op2, base)
+    plan = stepper.plan(dance)
+    first = stepper._solve(dance, plan, FPS)
+    legs = leg_mask(op2)
+    calmed = dance.copy()
+    calmed[1200:1350, legs] = base[legs] + 0.6 * (dance[1200:1350, legs] - base[legs])
+    new_plan = stepper.plan(calmed)
+    changed = _changed_frames(dance, calmed, plan, new_plan)
+    reach = stepper._solve_reach(FPS)
+    patched = _patched(first, changed, reach, stepper.stride,
+                       lambda a, b: stepper._solve(calmed[a:b], new_plan.frames(a, b), FPS))
+    whole = stepper._solve(calmed, new_plan, FPS)
+    assert np.abs(whole - first).max() > 1e-3  # the calming moved the legs
+    np.testing.assert_allclose(patched, whole, rtol=0, atol=1e-10)
+    assert _grown(changed, reach).mean() < 0.75  # and a quarter of the dance was not solved again
+
+
 def test_stepped_legs_keep_the_exporters_speed_limits(op2, base, dance):
     """The stepped legs already move inside make_safe's velocity and acceleration bounds, so the
     exported dance is the one simulated; without the limiter the swings and the feedforward break them."""
