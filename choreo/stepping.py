@@ -37,6 +37,7 @@ where ``robot.data_at(base)`` has it).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -175,9 +176,7 @@ def knee_joints(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
 
 def _widen(mask: np.ndarray, frames: int, sigma_frames: float) -> np.ndarray:
     """(T,) in [0, 1]: ``mask`` (T,) bool grown by ``frames`` on each side, its edges low-passed."""
-    from scipy.ndimage import maximum_filter1d
-
-    grown = maximum_filter1d(mask.astype(np.float64), size=2 * max(0, int(frames)) + 1, mode="nearest")
+    grown = _grown(mask, max(0, int(frames))).astype(np.float64)
     return np.clip(_low_pass(grown[:, None], sigma_frames)[:, 0], 0.0, 1.0)
 
 
@@ -203,7 +202,8 @@ def _grown(mask: np.ndarray, frames: int) -> np.ndarray:
     return maximum_filter1d(mask.astype(np.uint8), size=2 * frames + 1, mode="constant") > 0
 
 
-def _patched(previous: np.ndarray, changed: np.ndarray, reach: int, align: int, compute) -> np.ndarray:
+def _patched(previous: np.ndarray, changed: np.ndarray, reach: int, align: int,
+             compute: Callable[[int, int], np.ndarray]) -> np.ndarray:
     """``previous`` (T, ...) with the frames within ``reach`` of ``changed`` (T,) bool recomputed:
     ``compute(a, b)`` gives frames [a, b) computed alone, and is called on spans that hold ``reach``
     more frames on each side (starting at a multiple of ``align``), so that its edges do not count.
