@@ -699,8 +699,8 @@ class Stepper:
                 break
             weight = config.zmp_guard_share * _widen(over, round(config.zmp_guard_widen_s * fps), 4 * config.zmp_guard_sigma_s * fps)
             base = self.base[self.legs]
-            calmed = source.copy()
-            calmed[:, self.legs] = base + (1.0 - weight)[:, None] * (source[:, self.legs] - base)
+            calmed, drawn = source.copy(), np.flatnonzero(weight > 0)
+            calmed[np.ix_(drawn, self.legs)] = base + (1.0 - weight[drawn, None]) * (source[np.ix_(drawn, self.legs)] - base)
             new_plan = self.plan(calmed, fps)
             # only what the change can reach is solved again; elsewhere the result would be the same
             changed = _changed_frames(source, calmed, plan, new_plan)
