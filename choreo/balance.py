@@ -68,17 +68,14 @@ class _Kinematics:
         self.mass = self.model.body_mass[1:].copy()
         self.inertia = self.model.body_inertia[1:].copy()
 
-    def bodies(self, angles: np.ndarray, placement: Placement | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Body CoM positions (T, B, 3) m and inertial frame rotations (T, B, 3, 3) in the world.
-
-        ``placement`` (body ids (T,), rotations (T, 3, 3), positions (T, 3)) puts frame t's body
-        ``ids[t]`` (a foot that stands) where it says; by default the left foot stays where the
-        reference has it."""
-        return self.bodies_many(angles, [placement])[0]
-
     def bodies_many(self, angles: np.ndarray,
                     placements: Sequence[Placement | None]) -> list[tuple[np.ndarray, np.ndarray]]:
-        """:meth:`bodies` for each of ``placements``, from one kinematics pass over ``angles`` (T, J)."""
+        """Per placement, body CoM positions (T, B, 3) m and inertial frame rotations (T, B, 3, 3)
+        in the world, from one kinematics pass over ``angles`` (T, J).
+
+        A placement (body ids (T,), rotations (T, 3, 3), positions (T, 3)) puts frame t's body
+        ``ids[t]`` (a foot that stands) where it says; None keeps the left foot where the
+        reference has it."""
         m, d = self.model, self.data
         T, B = len(angles), m.nbody - 1
         positions = np.empty((T, B, 3))

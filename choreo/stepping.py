@@ -52,6 +52,7 @@ from choreo.support import _FootFrames, _PlantedFeet, leg_mask, solve_support
 from choreo.trajectory import FPS
 
 DOUBLE, LEFT_STANDS, RIGHT_STANDS = 0, 1, 2  # support phases: both feet, the left only, the right only
+_ZMP_DIFFERENCE_FRAMES = 4  # how far the ZMP's finite differences reach (frames, each side)
 
 
 @dataclass(frozen=True)
@@ -185,10 +186,8 @@ def _changed_frames(source: np.ndarray, other: np.ndarray, plan: StepPlan, other
     """(T,) bool: the frames where two dances (T, J) or their plans differ. The plans are compared
     as the solver sees them, in the left foot's frame: a step made differently moves the world
     poses of every later frame, not the feet relative to each other or the ZMP relative to them."""
-    def local(p: StepPlan) -> np.ndarray:
-        d = p.zmp - p.left[:, :2]
-        c, s = np.cos(p.left[:, 3]), np.sin(p.left[:, 3])
-        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+    def local(p: StepPlan) -> np.ndarray:  # the ZMP in the left foot's level frame
+        return _between(p.left, np.c_[p.zmp, np.zeros((len(p.zmp), 2))])[:, :2]
 
     relative = np.abs(_wrap(plan.relative() - other_plan.relative())).max(axis=1) > tolerance
     zmp = np.abs(local(plan) - local(other_plan)).max(axis=1) > tolerance
@@ -693,6 +692,8 @@ class Stepper:
         self.guard_rounds = 0
         guarded = config.zmp_guard_m > 0
         self.last_zmp_error = self.zmp_error(out, plan, fps) if guarded else None
+        solve_reach = self._solve_reach(fps)
+        error_reach = _ZMP_DIFFERENCE_FRAMES + int(np.ceil(3.0 * config.zmp_guard_sigma_s * fps))  # + the low-pass
         for _ in range(config.zmp_guard_rounds if guarded else 0):
             over = self.last_zmp_error > config.zmp_guard_m
             if not over.any():
@@ -704,10 +705,9 @@ class Stepper:
             new_plan = self.plan(calmed, fps)
             # only what the change can reach is solved again; elsewhere the result would be the same
             changed = _changed_frames(source, calmed, plan, new_plan)
-            out = _patched(out, changed, self._solve_reach(fps), self.stride,
+            out = _patched(out, changed, solve_reach, self.stride,
                            lambda a, b: self._solve(calmed[a:b], new_plan.frames(a, b), fps))
-            error_reach = 4 + int(np.ceil(3.0 * config.zmp_guard_sigma_s * fps))
-            self.last_zmp_error = _patched(self.last_zmp_error, _grown(changed, self._solve_reach(fps)), error_reach, 1,
+            self.last_zmp_error = _patched(self.last_zmp_error, _grown(changed, solve_reach), error_reach, 1,
                                            lambda a, b: self.zmp_error(out[a:b], new_plan.frames(a, b), fps))
             source, plan = calmed, new_plan
             self.guard_rounds += 1
@@ -744,7 +744,7 @@ class Stepper:
         """Frames over which a change of the input or the plan can move :meth:`_solve`'s result:
         per ZMP pass the CoM smoother's half-width, the solve's stride and the ZMP's differences."""
         smoother = int(np.ceil(6.0 * self.tau_s * fps))
-        return (self.iterations + 1) * (smoother + self.stride + 4)
+        return (self.iterations + 1) * (smoother + self.stride + _ZMP_DIFFERENCE_FRAMES)
 
     def _solve(self, angles: np.ndarray, plan: StepPlan, fps: float) -> np.ndarray:
         """The legs of ``angles`` (T, J) that follow ``plan`` (before the low-pass, the feedforward
