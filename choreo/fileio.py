@@ -5,7 +5,9 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -33,19 +35,39 @@ def check_output_path(path: Path, force: bool) -> Path:
 
 @contextlib.contextmanager
 def atomic_path(path: Path, suffix: str | None = None) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds."""
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds.
+
+    A Ctrl-C (SIGINT) that arrives while the temporary file is made waits until its removal is
+    armed, so that no interrupt leaves it behind."""
     path = Path(path)
     suffix = path.suffix if suffix is None else suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{suffix}", dir=path.parent or ".")
-    os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600 files; the output gets the usual permissions
-    os.close(fd)
-    tmp_path = Path(tmp)
+    tmp_path: Path | None = None
+    deferred = _defer_sigint()
     try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{suffix}", dir=path.parent or ".")
+        tmp_path = Path(tmp)
+        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600 files; the output gets the usual permissions
+        os.close(fd)
+        deferred = _restore_signals(deferred)  # a pending Ctrl-C is raised here, inside the try
         yield tmp_path
         os.replace(tmp_path, path)
     finally:
-        if tmp_path.exists():
+        _restore_signals(deferred)
+        if tmp_path is not None and tmp_path.exists():
             tmp_path.unlink()
+
+
+def _defer_sigint() -> set[int] | None:
+    """Block SIGINT in the main thread (where Python handles it); the previous mask, or None."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+
+def _restore_signals(previous: set[int] | None) -> None:
+    """Undo :func:`_defer_sigint` (a SIGINT that came meanwhile is handled now); returns None."""
+    if previous is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _umask() -> int:

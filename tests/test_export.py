@@ -393,6 +393,26 @@ def test_never_overwrites_without_force(nao: Robot, tmp_path: Path) -> None:
         assert path.read_bytes() != b"keep me"
 
 
+def test_a_ctrl_c_as_the_temporary_file_is_made_leaves_nothing(tmp_path: Path, monkeypatch) -> None:
+    """A real SIGINT the instant ``mkstemp`` has made the temporary file (before the write began):
+    the interrupt still comes, and no temporary file is left beside the output."""
+    import signal
+
+    from choreo import fileio
+
+    made = tempfile.mkstemp
+
+    def interrupted(*args, **kwargs):
+        result = made(*args, **kwargs)
+        signal.raise_signal(signal.SIGINT)  # Python's handler raises KeyboardInterrupt when it runs
+        return result
+
+    monkeypatch.setattr(fileio.tempfile, "mkstemp", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        fileio.write_bytes_atomic(tmp_path / "dance.json", b"{}")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_refuses_unsafe_dance_and_writes_nothing(nao: Robot, op2: Robot, tmp_path: Path) -> None:
     for robot, formats in ((nao, NAO_FORMATS), (op2, OP2_FORMATS)):
         raw = Trajectory.from_fps(robot.joint_names, raw_output(robot, "noise", 200, 1, 1.5))
