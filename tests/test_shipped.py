@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from choreo.generator import generate_angles
-from choreo.paths import builtin_checkpoints_dir, shared_dir
+from choreo.paths import builtin_checkpoints_dir
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
 from choreo.training import metrics
@@ -22,10 +22,10 @@ CARD_MSE = {
 
 
 @pytest.mark.parametrize("robot_name", sorted(CARD_MSE))
-def test_shipped_model_stands_at_its_cards_mse(robot_name):
+def test_shipped_model_stands_at_its_cards_mse(robot_name, shared):
     robot = load_robot(robot_name)
     g = load_model(builtin_checkpoints_dir() / robot_name / MODEL_FILE, robot).generator("dancehat")
-    root = shared_dir() / "reference" / "dance" / "tang2018"
+    root = shared / "reference" / "dance" / "tang2018"
     dances = load_many([root / name for name in CARD_MSE[robot_name]], robot)
     dances_generated = [generate_angles(g, d.features, robot=robot) for d in dances]
     with Simulator(robot) as sim:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 
-import click
 import typer
 
 from choreo.cli import robots as _robots  # noqa: F401  (registers commands)
@@ -16,13 +19,15 @@ from choreo.cli import add_robot as _add_robot  # noqa: F401
 from choreo.cli import learn as _learn  # noqa: F401
 from choreo.cli import dance as _dance  # noqa: F401
 from choreo.cli.app import app, state
-from choreo.errors import ChoreoError
+from choreo.errors import ChoreoError, Terminated
+from choreo.fileio import DISK_FULL_ERRNOS
 
 
-# typer >= 0.26 vendors click (typer._click): catch its classes as well as click's
-_EXIT = tuple({click.exceptions.Exit, typer.Exit})
-_ABORT = tuple({click.exceptions.Abort, typer.Abort})
-_USAGE = tuple({click.ClickException} | {c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException"})
+# typer >= 0.26 vendors click (typer._click) and no longer depends on it: reach click's classes through
+# typer's public names only, so that choreo runs with or without click installed
+_EXIT = (typer.Exit,)
+_ABORT = (typer.Abort,)
+_USAGE = tuple(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,36 +35,90 @@ def main(argv: list[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     try:
-        code = app(args=args, prog_name="choreo", standalone_mode=False)
+        with _terminate_on_signals():
+            code = app(args=args, prog_name="choreo", standalone_mode=False)
         if code == 130:  # typer turns Ctrl-C into Exit(130) and, not standalone, returns the code
-            sys.stderr.write("error: interrupted\n")
+            _say("error: interrupted")
             return 130
     except ChoreoError as exc:
         if debug or state["debug"]:
             raise
-        sys.stderr.write(f"error: {_one_line(str(exc))}\n")
+        _say(f"error: {_one_line(str(exc))}")
         return exc.exit_code
     except _EXIT as exc:
         return exc.exit_code
     except _ABORT:
-        sys.stderr.write("error: interrupted\n")
+        _say("error: interrupted")
         return 130
     except _USAGE as exc:
         if debug:
             raise
         ctx = getattr(exc, "ctx", None)
         command = getattr(ctx, "command_path", "") or "choreo"
-        sys.stderr.write(f"error: {_one_line(exc.format_message()).rstrip('.')}; see '{command} --help'\n")
+        _say(f"error: {_one_line(exc.format_message()).rstrip('.')}; see '{command} --help'")
         return 2
     except KeyboardInterrupt:
-        sys.stderr.write("error: interrupted\n")
+        _say("error: interrupted")
         return 130
+    except Terminated as exc:
+        _say(f"error: terminated ({signal.Signals(exc.signum).name})")
+        return exc.exit_code
     except Exception as exc:  # an unexpected failure: still one line unless --debug
-        if debug:
+        if debug or state["debug"]:
             raise
-        sys.stderr.write(f"error: internal error: {type(exc).__name__}: {_one_line(str(exc))}; rerun with --debug and report it\n")
-        return 1
+        message, code = _unexpected(exc)
+        _say(f"error: {message}")
+        return code
     return 0
+
+
+def _unexpected(exc: Exception) -> tuple[str, int]:
+    """The message and exit code for an exception no command turned into a ChoreoError.
+
+    A full disk, memory or recursion limit is the input's or the machine's doing (exit 2, with what
+    to do); anything else is a defect (exit 1)."""
+    detail = _one_line(str(exc))
+    if isinstance(exc, OSError) and exc.errno in DISK_FULL_ERRNOS:
+        where = f" writing {exc.filename}" if exc.filename else ""
+        return f"no space left on device{where} ({exc.strerror}); free some space or choose another output folder", 2
+    if isinstance(exc, MemoryError):
+        return (f"out of memory{f' ({detail})' if detail else ''}; try a shorter song or dance, a smaller "
+                "preview size, or close other programs"), 2
+    if isinstance(exc, RecursionError):
+        return f"the input is nested too deeply to read ({detail}); give a file with less nesting", 2
+    return f"internal error: {type(exc).__name__}: {detail}; rerun with --debug and report it", 1
+
+
+@contextlib.contextmanager
+def _terminate_on_signals() -> Iterator[None]:
+    """While the command runs, SIGTERM and SIGHUP raise :class:`Terminated` in the main thread, so
+    temporaries and child processes are cleaned up as on Ctrl-C. Ignored signals stay ignored."""
+    installed: dict[int, object] = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in ("SIGTERM", "SIGHUP"):
+            signum = getattr(signal, name, None)
+            if signum is not None and signal.getsignal(signum) is not signal.SIG_IGN:
+                installed[signum] = signal.signal(signum, _raise_terminated)
+    try:
+        yield
+    finally:
+        for signum, previous in installed.items():
+            signal.signal(signum, previous)
+
+
+def _raise_terminated(signum: int, _frame: object) -> None:
+    """Signal handler: the first SIGTERM/SIGHUP raises; later ones are ignored while cleaning up."""
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name) and signal.getsignal(getattr(signal, name)) is _raise_terminated:
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+    raise Terminated(signum)
+
+
+def _say(line: str) -> None:
+    """One line on stderr; a closed terminal (SIGHUP) is not an error of its own."""
+    with contextlib.suppress(OSError, ValueError):
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
 
 
 def _one_line(text: str) -> str:
