@@ -71,3 +71,24 @@ class RobotFellError(PlaybackError):
     """The robot fell while playing; it was stopped and rested."""
 
     exit_code = 3
+
+
+class DiskFullError(ChoreoError, OSError):
+    """The disk (or the user's quota) filled up while an output was written; nothing was written.
+
+    Also an ``OSError``, so that code which treats a failed write as skippable (a cache) still does."""
+
+
+class Terminated(BaseException):
+    """SIGTERM or SIGHUP arrived (the CLI raises it in the main thread, as Python does KeyboardInterrupt
+    for SIGINT), so that every ``finally`` removes its temporaries; the CLI exits 128 + the signal number.
+
+    A ``BaseException``, like KeyboardInterrupt: ``except Exception`` does not swallow it."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = int(signum)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum

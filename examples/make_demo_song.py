@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     song = synthesise(args.seconds)
-    with atomic_path(args.out, suffix=".ogg") as tmp:
+    with atomic_path(args.out, suffix=".ogg", force=args.force) as tmp:
         sf.write(tmp, song, SR, format="OGG", subtype="VORBIS", compression_level=0.6)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1024:.0f} KB, {len(song) / SR:.1f} s at {BPM:.0f} BPM)")
     return 0

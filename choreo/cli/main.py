@@ -40,9 +40,14 @@ def main(argv: list[str] | None = None) -> int:
         if code == 130:  # typer turns Ctrl-C into Exit(130) and, not standalone, returns the code
             _say("error: interrupted")
             return 130
+        if isinstance(code, int) and code:  # a command's typer.Exit(n) (choreo simulate: 3 on a fall)
+            return code
     except ChoreoError as exc:
         if debug or state["debug"]:
             raise
+        terminating = [signum for signum in _RECEIVED if signum != signal.SIGINT]
+        if terminating:  # the error came from the signal (a render whose ffmpeg was stopped, ...)
+            return _stopped_by(terminating[0])
         _say(f"error: {_one_line(str(exc))}")
         return exc.exit_code
     except _EXIT as exc:
@@ -61,11 +66,12 @@ def main(argv: list[str] | None = None) -> int:
         _say("error: interrupted")
         return 130
     except Terminated as exc:
-        _say(f"error: terminated ({signal.Signals(exc.signum).name})")
-        return exc.exit_code
+        return _stopped_by(exc.signum)
     except Exception as exc:  # an unexpected failure: still one line unless --debug
         if debug or state["debug"]:
             raise
+        if _RECEIVED:  # a library turned the signal's exception into its own (ctypes: ArgumentError)
+            return _stopped_by(_RECEIVED[0])
         message, code = _unexpected(exc)
         _say(f"error: {message}")
         return code
@@ -89,16 +95,25 @@ def _unexpected(exc: Exception) -> tuple[str, int]:
     return f"internal error: {type(exc).__name__}: {detail}; rerun with --debug and report it", 1
 
 
+#: Signals received while the current command ran (SIGINT, SIGTERM, SIGHUP), first first.
+_RECEIVED: list[int] = []
+_TERMINATING = ("SIGTERM", "SIGHUP")
+
+
 @contextlib.contextmanager
 def _terminate_on_signals() -> Iterator[None]:
     """While the command runs, SIGTERM and SIGHUP raise :class:`Terminated` in the main thread, so
-    temporaries and child processes are cleaned up as on Ctrl-C. Ignored signals stay ignored."""
+    temporaries and child processes are cleaned up as on Ctrl-C; every signal is noted in
+    :data:`_RECEIVED`. Ignored signals stay ignored."""
+    _RECEIVED.clear()
     installed: dict[int, object] = {}
     if threading.current_thread() is threading.main_thread():
-        for name in ("SIGTERM", "SIGHUP"):
+        for name in _TERMINATING:
             signum = getattr(signal, name, None)
             if signum is not None and signal.getsignal(signum) is not signal.SIG_IGN:
                 installed[signum] = signal.signal(signum, _raise_terminated)
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            installed[signal.SIGINT] = signal.signal(signal.SIGINT, _raise_interrupt)
     try:
         yield
     finally:
@@ -108,10 +123,26 @@ def _terminate_on_signals() -> Iterator[None]:
 
 def _raise_terminated(signum: int, _frame: object) -> None:
     """Signal handler: the first SIGTERM/SIGHUP raises; later ones are ignored while cleaning up."""
-    for name in ("SIGTERM", "SIGHUP"):
+    _RECEIVED.append(signum)
+    for name in _TERMINATING:
         if hasattr(signal, name) and signal.getsignal(getattr(signal, name)) is _raise_terminated:
             signal.signal(getattr(signal, name), signal.SIG_IGN)
     raise Terminated(signum)
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    """Ctrl-C, as Python's own handler (KeyboardInterrupt every time), noted in :data:`_RECEIVED`."""
+    _RECEIVED.append(signum)
+    signal.default_int_handler(signum, frame)
+
+
+def _stopped_by(signum: int) -> int:
+    """Say that signal ``signum`` stopped the command; its exit code (130 for Ctrl-C, else 128 + signum)."""
+    if signum == signal.SIGINT:
+        _say("error: interrupted")
+        return 130
+    _say(f"error: terminated ({signal.Signals(signum).name})")
+    return 128 + signum
 
 
 def _say(line: str) -> None:

@@ -161,7 +161,7 @@ def _write_npz(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan, me
     path = check_output_path(path, force)
     plan = trajectory if isinstance(trajectory, ExportPlan) else _plan_npz(robot, trajectory)
     meta = file_metadata(robot, plan, metadata)
-    Trajectory(plan.dense.joint_names, plan.dense.times, plan.dense.angles, meta).save(path)
+    Trajectory(plan.dense.joint_names, plan.dense.times, plan.dense.angles, meta).save(path, force=force)
     return ExportResult(path, "choreo", plan)
 
 

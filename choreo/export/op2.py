@@ -17,7 +17,8 @@ time, and checks each move's speed over its T ticks. Steps are at least
 :data:`MIN_STEP_TICKS` apart and ``time`` <= 255. Angle -> value: ``round(zero + rad *
 ticks_per_rad)`` clipped to 0..4095 (``[export.op2]`` in robot.toml; default 2048 and
 4096 / 2 pi). Metadata and the start page are written to a sidecar ``<file>.json``; page names
-are ``choreoNNN/MMM``.
+are ``choreoNNN/MMM``. Writing into an existing motion file (``force``) changes only the dance's
+own pages; the file's other motions are kept byte for byte.
 """
 
 from __future__ import annotations
@@ -35,9 +36,10 @@ from choreo.errors import ExportError, TrajectoryError
 from choreo.export.base import ExportPlan, ExportResult, file_metadata, finish_plan, safe_input
 from choreo.export.keyframes import DEFAULT_TOLERANCE_RAD, Keyframes, fit_keyframes, keyframes_to_trajectory
 from choreo.fileio import check_output_path, write_bytes_atomic, write_text_atomic
+from choreo.inputs import read_bytes, read_json
 from choreo.robot.model import Robot
 from choreo.safety import FIRST_KEY_TIME_S
-from choreo.trajectory import Trajectory
+from choreo.trajectory import MAX_METADATA_BYTES, Trajectory
 
 FORMAT = "op2"
 PAGE_SIZE = 512
@@ -293,7 +295,13 @@ def sidecar_path(path: Path) -> Path:
 
 
 def motion_file(robot: Robot, plan: ExportPlan, base: bytes | None = None) -> tuple[bytes, dict[str, Any]]:
-    """The 131 072 bytes of the motion file and a report (pages written, base pages replaced)."""
+    """The 131 072 bytes of the motion file and a report (pages written, base pages repaired or cleared).
+
+    With ``base`` (an existing motion file) only the dance's own pages change: every valid page
+    outside them is kept byte for byte, except the rest of the choreo dance that the new one
+    replaces (the chain from the same start page), which is emptied. A page in the range that
+    holds another motion, or another choreo dance, raises :class:`ExportError`.
+    """
     servos = ServoMap.for_robot(robot)
     ticks, values = plan.details["ticks"], plan.details["servo_values"]
     start_page = plan.details["start_page"]
@@ -308,11 +316,10 @@ def motion_file(robot: Robot, plan: ExportPlan, base: bytes | None = None) -> tu
     used = list(range(start_page, start_page + len(chunks)))
     if used and used[-1] > LAST_PAGE:
         raise ExportError(f"the dance needs pages {used[0]}-{used[-1]}, beyond page {LAST_PAGE}")
+    cleared = claim_pages(pages, used, start_page) if base is not None else []
+    for i in cleared:
+        pages[i] = build_page()
     for n, page_index in enumerate(used):
-        old = parse_page(pages[page_index])
-        if base is not None and old["stepnum"] and old["repeat"] and not old["name"].startswith(NAME_PREFIX):
-            raise ExportError(f"page {page_index} of the base motion file holds '{old['name']}'; "
-                              "choose a --start-page whose pages are free")
         steps = []
         for k in chunks[n]:
             position = np.full(SLOTS, INVALID, dtype=np.int64)
@@ -322,25 +329,72 @@ def motion_file(robot: Robot, plan: ExportPlan, base: bytes | None = None) -> tu
         pages[page_index] = build_page(f"{NAME_PREFIX}{n + 1:03d}/{len(used):03d}", steps, next_page, 0, ACCEL)
     data = b"".join(pages)
     assert len(data) == FILE_SIZE
-    return data, {"start_page": start_page, "pages": used, "base_pages_repaired": repaired if base else []}
+    return data, {"start_page": start_page, "pages": used, "base_pages_repaired": repaired if base else [],
+                  "pages_cleared": cleared}
+
+
+def claim_pages(pages: list[bytes], used: list[int], start_page: int) -> list[int]:
+    """Check that the dance may take pages ``used`` of an existing file; the pages to empty.
+
+    The pages may be empty or hold the choreo dance that starts on ``start_page`` (which the new
+    dance replaces: its pages outside ``used`` are returned, to be emptied). Any other motion, or
+    another choreo dance (a chain from another ``choreo001/`` page), raises :class:`ExportError`.
+    """
+    replaced = choreo_chain(pages, start_page)
+    owner = {i: head for head in range(1, PAGE_COUNT) if head != start_page
+             for i in choreo_chain(pages, head)}
+    for i in used:
+        name = _page_name(pages[i])
+        if i in owner and i not in replaced:
+            raise ExportError(f"page {i} holds the choreo dance that starts on page {owner[i]}; "
+                              "choose a start page outside it (or write into another motion file)")
+        if pages[i][20] and pages[i][15] and not name.startswith(NAME_PREFIX):  # stepnum and repeat
+            raise ExportError(f"page {i} of the motion file holds '{name}'; choose a --start-page whose pages are free")
+    return [i for i in replaced if i not in used]
+
+
+def choreo_chain(pages: list[bytes], head: int) -> list[int]:
+    """The pages of the choreo dance starting on page ``head`` (its ``next`` chain), or [] if none does."""
+    if not _page_name(pages[head]).startswith(f"{NAME_PREFIX}001/"):
+        return []
+    chain, index = [], head
+    while 1 <= index < PAGE_COUNT and index not in chain and _page_name(pages[index]).startswith(NAME_PREFIX):
+        chain.append(index)
+        index = pages[index][25]  # next
+    return chain
+
+
+def _page_name(page: bytes) -> str:
+    return page[:14].split(b"\0", 1)[0].decode("ascii", "replace")
+
+
+def read_motion_file(path: Path) -> bytes:
+    """The bytes of an existing motion file; :class:`ExportError` unless it is one (131 072 bytes)."""
+    data = read_bytes(path, "an OP2 motion file", ExportError, FILE_SIZE)  # a regular file, at most that size
+    if len(data) != FILE_SIZE:
+        raise ExportError(f"{path} is {len(data)} bytes, not an OP2 motion file ({FILE_SIZE} bytes); choreo "
+                          "writes dances only into motion files (keeping their other pages): give another path "
+                          "or delete this file")
+    return data
 
 
 def write_op2(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan, metadata: dict[str, Any] | None = None,
               force: bool = False, start_page: int = DEFAULT_START_PAGE, base: Path | None = None) -> ExportResult:
     """Write ``motion_4096.bin`` and its sidecar ``.json`` atomically; returns the start page in ``details``.
 
-    ``base``: an existing motion file whose pages are kept (the dance's pages must be free in it).
+    An existing ``path`` (``force`` is needed to change it) holds other motions: the dance is written
+    into it, replacing only its own page range (:func:`motion_file`). ``base``: take the other
+    pages from this motion file instead. The sidecar too is replaced only with ``force``.
     """
     path = check_output_path(Path(path), force)
     side = check_output_path(sidecar_path(path), force)
-    base_bytes = None
     if base is not None:
-        try:
-            base_bytes = Path(base).read_bytes()
-        except OSError as exc:
-            raise ExportError(f"cannot read base motion file {base}: {exc}") from None
-        if len(base_bytes) != FILE_SIZE:
-            raise ExportError(f"{base} is {len(base_bytes)} bytes, not an OP2 motion file ({FILE_SIZE} bytes)")
+        base_path: Path | None = Path(base)
+        base_bytes = read_motion_file(base_path)
+    elif path.exists():
+        base_path, base_bytes = path, read_motion_file(path)
+    else:
+        base_path, base_bytes = None, None
     plan = trajectory if isinstance(trajectory, ExportPlan) else plan_op2(robot, trajectory, start_page=start_page)
     data, report = motion_file(robot, plan, base_bytes)
     meta = file_metadata(robot, plan, metadata)
@@ -352,11 +406,12 @@ def write_op2(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan, met
         "first_transition_ticks": FIRST_TRANSITION_TICKS,
         "servo_ids": {n: int(i) for n, i in zip(robot.joint_names, servos.ids)},
         "zero": servos.zero, "ticks_per_rad": servos.ticks_per_rad,
-        "base": str(base) if base is not None else None, "choreo": meta,
+        "base": base_path.name if base_path is not None else None, "choreo": meta,
     }
-    write_bytes_atomic(path, data)
-    write_text_atomic(side, json.dumps(sidecar, indent=1) + "\n")
-    details = {"start_page": report["start_page"], "pages": report["pages"], "sidecar": str(side)}
+    write_bytes_atomic(path, data, force=force)
+    write_text_atomic(side, json.dumps(sidecar, indent=1) + "\n", force=force)
+    details = {"start_page": report["start_page"], "pages": report["pages"], "sidecar": str(side),
+               "pages_cleared": report["pages_cleared"]}
     return ExportResult(path, FORMAT, plan, extra_paths=(side,), details=details)
 
 
@@ -368,21 +423,18 @@ def read_op2_keyframes(path: Path, robot: Robot, start_page: int | None = None) 
     previous target. Moves are taken as straight lines (exact for ``accel`` 0, as choreo writes).
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise TrajectoryError(f"cannot read {path}: {exc}") from None
+    data = read_bytes(path, "an OP2 motion file", TrajectoryError, FILE_SIZE)  # a regular file, never a FIFO
     if len(data) != FILE_SIZE:
         raise TrajectoryError(f"{path} is {len(data)} bytes; an OP2 motion file has {FILE_SIZE}")
     meta: dict[str, Any] = {}
     side = sidecar_path(path)
     if side.is_file():
         try:
-            sidecar = json.loads(side.read_text(encoding="utf-8"))
+            sidecar = read_json(side, "an OP2 sidecar", TrajectoryError, MAX_METADATA_BYTES)
             meta = dict(sidecar.get("choreo", {}) or {})
             if start_page is None:
                 start_page = int(sidecar["start_page"])
-        except (OSError, ValueError, KeyError, TypeError):
+        except (TrajectoryError, ValueError, KeyError, TypeError, AttributeError):
             meta = {}
     pages = pages_of(data)
     if start_page is None:

@@ -22,7 +22,8 @@ import imageio_ffmpeg
 import numpy as np
 
 from choreo.errors import AudioError, RenderError
-from choreo.fileio import atomic_path
+from choreo.fileio import atomic_path, deferred_signals
+from choreo.inputs import check_regular_file
 
 PRESET = "ultrafast"
 """x264 speed preset. Encoding takes about a third of the CPU of a preview; 'ultrafast' costs half of
@@ -49,8 +50,7 @@ def ffmpeg_exe() -> str:
 def check_audio(path: Path) -> None:
     """Raise :class:`AudioError` unless ffmpeg finds an audio stream in ``path``."""
     path = Path(path)
-    if not path.is_file():
-        raise AudioError(f"song {path} does not exist; give an existing audio file with --audio")
+    check_regular_file(path, "an existing audio file with --audio", AudioError)  # a FIFO would block ffmpeg
     proc = subprocess.run([ffmpeg_exe(), "-hide_banner", "-nostdin", "-i", str(path)], capture_output=True,
                           text=True, errors="replace", timeout=60)
     if " Audio: " not in proc.stderr:
@@ -65,12 +65,13 @@ class VideoEncoder:
     OpenGL reads them); ffmpeg flips them. ``channels``: "rgb", or "rgba" (alpha ignored).
     ``convert``: True converts each frame to yuv420p here, in the thread that calls :meth:`write`
     (OpenCV releases the GIL, so it runs beside the render loop); False pipes the RGB(A) bytes for
-    ffmpeg to convert. Use as a context manager; :meth:`write` each frame.
+    ffmpeg to convert. ``force``: replace an existing ``path`` (else the finished MP4 is not published
+    over one, :class:`~choreo.errors.OutputExistsError`). Use as a context manager; :meth:`write` each frame.
     """
 
     def __init__(self, path: Path, width: int, height: int, fps: float, frames: int,
                  audio: Path | None = None, audio_start_s: float = 0.0, bottom_up: bool = False,
-                 channels: str = "rgb", convert: bool = True) -> None:
+                 channels: str = "rgb", convert: bool = True, force: bool = False) -> None:
         if width % 2 or height % 2:
             raise RenderError(f"H.264 needs an even frame size, got {width}x{height}")
         if channels not in PIXEL_FORMATS:
@@ -83,6 +84,7 @@ class VideoEncoder:
         self.audio = Path(audio) if audio is not None else None
         self.audio_start_s = float(audio_start_s)
         self.bottom_up = bool(bottom_up)
+        self.force = bool(force)
         self.written = 0
         self._yuv: np.ndarray | None = None
         self._stack = contextlib.ExitStack()
@@ -113,18 +115,22 @@ class VideoEncoder:
 
         self._stack = contextlib.ExitStack()
         try:  # whatever stops the start (Ctrl-C too: __exit__ will not run) removes the temporary file
-            tmp = self._stack.enter_context(atomic_path(self.path, suffix=".mp4"))
-            self._log = self._stack.enter_context(tempfile.TemporaryFile())
-            if self.convert:
-                # one thread: OpenCV's pool threads spin between frames, which cost more CPU than the
-                # 0.6 ms conversion and slowed the whole preview by 10-20 % on 2 cores
-                self._stack.callback(cv2.setNumThreads, cv2.getNumThreads())
-                cv2.setNumThreads(1)
-            try:
-                self._proc = subprocess.Popen(self.command(tmp), stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                                              stderr=self._log, start_new_session=True)  # Ctrl-C reaches us only
-            except OSError as exc:
-                raise RenderError(f"cannot start ffmpeg: {exc}") from None
+            # a signal (Ctrl-C, SIGTERM) while the temporary file and ffmpeg start waits until both are
+            # known here: one raised inside Popen would leave an ffmpeg running that nothing kills
+            with deferred_signals():
+                tmp = self._stack.enter_context(atomic_path(self.path, suffix=".mp4", force=self.force))
+                self._log = self._stack.enter_context(tempfile.TemporaryFile())
+                if self.convert:
+                    # one thread: OpenCV's pool threads spin between frames, which cost more CPU than the
+                    # 0.6 ms conversion and slowed the whole preview by 10-20 % on 2 cores
+                    self._stack.callback(cv2.setNumThreads, cv2.getNumThreads())
+                    cv2.setNumThreads(1)
+                try:
+                    self._proc = subprocess.Popen(self.command(tmp), stdin=subprocess.PIPE,
+                                                  stdout=subprocess.DEVNULL, stderr=self._log,
+                                                  start_new_session=True)  # Ctrl-C reaches us only
+                except OSError as exc:
+                    raise RenderError(f"cannot start ffmpeg: {exc}") from None
         except BaseException as exc:
             self._abort(exc)
             raise

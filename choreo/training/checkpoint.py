@@ -39,10 +39,13 @@ GENERATOR_KINDS = ("dancehat", "g_only", "latest")
 
 
 def save_torch_atomic(path: Path, obj: Any) -> None:
-    """``torch.save`` through a temporary file and a rename; never leaves a half file."""
+    """``torch.save`` through a temporary file and a rename; never leaves a half file.
+
+    It replaces an existing ``path``: training rewrites its own checkpoint every epoch (``choreo
+    train`` guards its ``--out`` folder with ``--force`` before it starts)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
+    with atomic_path(path, force=True) as tmp:
         torch.save(obj, tmp)
 
 
@@ -162,9 +165,29 @@ def load_model(path: Path, robot: Any | None = None) -> ModelCheckpoint:
     except (KeyError, TypeError, AttributeError, RuntimeError, ValueError) as exc:
         raise CheckpointError(
             f"{path} is an incomplete choreo model ({type(exc).__name__}: {exc}); retrain it") from None
+    check_finite(norm, path, "normalisation")
+    for which, state in ckpt.generators.items():
+        check_finite(state, path, f"generator '{which}'")
+    if ckpt.discriminator_state is not None:
+        check_finite(ckpt.discriminator_state, path, "discriminator")
     if robot is not None:
         ckpt.check_robot(robot)
     return ckpt
+
+
+def check_finite(tensors: dict[str, Any], path: Path, where: str) -> None:
+    """Raise :class:`CheckpointError` naming the first tensor in ``tensors`` (nested dicts) with NaN or inf.
+
+    Such weights make every dance NaN; they come from a diverged training or a damaged file."""
+    if not isinstance(tensors, dict):  # not a state dict: load_model's shape checks report that
+        return
+    for name, value in tensors.items():
+        if isinstance(value, dict):
+            check_finite(value, path, f"{where} {name}")
+        elif isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            bad = "NaN" if bool(torch.isnan(value).any()) else "infinite values"
+            raise CheckpointError(f"{path}: {where} tensor '{name}' holds {bad}; the file is damaged or its "
+                                  "training diverged: retrain, or use another --checkpoint")
 
 
 def load_training_state(path: Path, robot: Any) -> dict[str, Any]:
@@ -179,6 +202,9 @@ def load_training_state(path: Path, robot: Any) -> dict[str, Any]:
         )
     if tuple(data.get("joint_names", ())) != tuple(robot.joint_names):
         raise CheckpointError(f"{path} was trained for other joints of robot '{robot.name}'; start a new training")
+    for part in ("generator", "discriminator"):
+        if isinstance(data.get(part), dict):
+            check_finite(data[part], path, part)
     return data
 
 

@@ -14,8 +14,8 @@ from choreo.fileio import atomic_path, write_text_atomic
 
 
 def write_metrics_log(path: Path, history: list[dict[str, Any]]) -> None:
-    """One JSON object per epoch, rewritten atomically from the full history."""
-    write_text_atomic(Path(path), "".join(json.dumps(h, sort_keys=True) + "\n" for h in history))
+    """One JSON object per epoch, rewritten atomically from the full history (replaces ``path``)."""
+    write_text_atomic(Path(path), "".join(json.dumps(h, sort_keys=True) + "\n" for h in history), force=True)
 
 
 def read_metrics_log(path: Path) -> list[dict[str, Any]]:
@@ -64,6 +64,6 @@ def write_plot(path: Path, history: list[dict[str, Any]], title: str = "DanceHAT
         ax.grid(alpha=0.3)
     ax_mse.set_title(f"{title} (green: stable epochs, grey: pre-training on L_sim)")
     fig.tight_layout()
-    with atomic_path(Path(path), suffix=".png") as tmp:
+    with atomic_path(Path(path), suffix=".png", force=True) as tmp:  # redrawn every epoch
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
