@@ -29,6 +29,7 @@ import soundfile as sf
 import soxr
 
 from choreo.errors import AudioError
+from choreo.inputs import MAX_DURATION_S, check_regular_file
 
 ANALYSIS_SR = 16_000
 """Sample rate (Hz) choreo analyses music at: hop = 160 samples = 10 ms = one feature frame."""
@@ -36,8 +37,8 @@ ANALYSIS_SR = 16_000
 MIN_DURATION_S = 2.0
 """Shortest song accepted, seconds."""
 
-MAX_DURATION_S = 3600.0
-"""Longest song accepted, seconds (60 min: 230 MB of mono float32 at 16 kHz)."""
+# MAX_DURATION_S (from choreo.inputs, shared with dance files): the longest song accepted, 60 min
+# (230 MB of mono float32 at 16 kHz)
 
 SILENCE_PEAK = 10 ** (-60 / 20)
 """A song whose absolute peak stays below this (-60 dBFS) counts as silent."""
@@ -83,11 +84,11 @@ def audio_hash(path: str | os.PathLike) -> str:
 
 
 def _check_file(path: Path) -> None:
-    if not path.exists():
-        raise AudioError(f"{path} does not exist; give the path of a song (mp3, wav, flac, ogg, m4a)")
+    """Refuse what is not a non-empty regular file before it is opened (a FIFO would block the decoder)."""
     if path.is_dir():
         raise AudioError(f"{path} is a folder; give the path of a song file")
-    if path.stat().st_size == 0:
+    info = check_regular_file(path, "a song file (mp3, wav, flac, ogg, m4a)", AudioError)
+    if info.st_size == 0:
         raise AudioError(f"{path} is empty (0 bytes); give a song file")
 
 

@@ -29,6 +29,7 @@ from choreo.errors import ChoreoError
 from choreo.fileio import atomic_dir
 from choreo.human import load_motion
 from choreo.human.tang import find_audio, is_tang_folder
+from choreo.inputs import parse_json
 from choreo.retarget import Retargeter, limb_errors
 from choreo.robot.model import Robot
 from choreo.trajectory import FPS
@@ -214,8 +215,8 @@ def read_index(path: Path) -> dict[str, Any]:
     if not index_path.is_file():
         raise ChoreoError(f"{path} is not a prepared dataset (no {INDEX_NAME}); run 'choreo prepare' first")
     try:
-        index = json.loads(index_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        index = parse_json(index_path.read_text(encoding="utf-8"), str(index_path), ChoreoError)
+    except (OSError, UnicodeDecodeError, ChoreoError) as exc:
         raise ChoreoError(f"{index_path} is damaged ({exc}); run 'choreo prepare --force' again") from None
     if index.get("format") != FORMAT:
         raise ChoreoError(f"{index_path} is not a choreo prepared dataset index; run 'choreo prepare' again")

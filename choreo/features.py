@@ -23,6 +23,7 @@ Beats come from a numpy dynamic-programming tracker (Ellis 2007, the algorithm o
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -71,6 +72,7 @@ _Z_CLIP = 3.0
 _TEMPO_PRIOR_BPM = 120.0  # log-normal tempo prior (librosa's default), 1 octave wide
 _TEMPO_RANGE_BPM = (30.0, 300.0)
 _TEMPOGRAM_WINDOW_BEATS = 10.0
+_MIN_WINDOW_OVERLAP = 0.05  # the 4-beat lag of a whole 10-beat window overlaps 33 %: only cut windows go below
 _BEAT_TIGHTNESS = 100.0
 
 
@@ -141,9 +143,10 @@ class MusicFeatures:
             "names": list(self.names),
         }
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Write an ``.npz`` (values, beat_times, tempo_bpm, duration_s, fps, names, version) atomically."""
-        with atomic_path(Path(path), suffix=".npz") as tmp:
+    def save(self, path: str | os.PathLike, force: bool = False) -> None:
+        """Write an ``.npz`` (values, beat_times, tempo_bpm, duration_s, fps, names, version) atomically;
+        an existing ``path`` is replaced only if ``force``."""
+        with atomic_path(Path(path), suffix=".npz", force=force) as tmp:
             with open(tmp, "wb") as f:
                 np.savez(f, values=self.values, beat_times=self.beat_times,
                          tempo_bpm=np.float64(self.tempo_bpm), duration_s=np.float64(self.duration_s),
@@ -200,14 +203,34 @@ def music_features(samples: np.ndarray, sr: int) -> MusicFeatures:
         beat_phase(beat_frames, len(onset), period)[None],
     ]
     values = np.concatenate(columns, axis=0).T.astype(np.float32)
-    return MusicFeatures(values=np.ascontiguousarray(values), beat_times=beat_frames / FPS,
-                         tempo_bpm=float(tempo_bpm), duration_s=duration_s)
+    features = MusicFeatures(values=np.ascontiguousarray(values), beat_times=beat_frames / FPS,
+                             tempo_bpm=float(tempo_bpm), duration_s=duration_s)
+    problem = invalid_features(features)
+    if problem:  # a defect of the analysis, never cached or danced
+        raise AudioError(f"the analysis of this {duration_s:.2f} s song went wrong ({problem}); "
+                         "choreo cannot dance it: please report it with the song")
+    return features
+
+
+def invalid_features(features: MusicFeatures) -> str | None:
+    """What makes ``features`` unusable (NaN or infinite values, a non-finite tempo), or None if nothing."""
+    bad = ~np.isfinite(features.values)
+    if bad.any():
+        columns = [features.names[i] for i in np.flatnonzero(bad.any(axis=0))]
+        return f"NaN or infinite {', '.join(columns)} on {int(bad.any(axis=1).sum())} frames"
+    if not (np.isfinite(features.tempo_bpm) and features.tempo_bpm > 0):
+        return f"tempo {features.tempo_bpm}"
+    if not np.all(np.isfinite(features.beat_times)):
+        return "NaN or infinite beat times"
+    return None
 
 
 def features_for_file(path: str | os.PathLike, cache: bool = True) -> MusicFeatures:
     """Features of an audio file, cached in ``cache_dir()/features/`` by the file's content hash.
 
-    The same bytes are analysed once, whatever the file's name; a damaged cache entry is recomputed.
+    The same bytes are analysed once, whatever the file's name; a damaged cache entry, or one holding
+    NaN (as earlier versions could write for some songs shorter than 10 beats), is recomputed. Only features
+    :func:`music_features` has checked are written to the cache.
     """
     if not cache:
         return music_features(*load_audio(path))
@@ -215,14 +238,14 @@ def features_for_file(path: str | os.PathLike, cache: bool = True) -> MusicFeatu
     if entry.is_file():
         try:
             cached = MusicFeatures.load(entry)
-            if cached.names == FEATURE_NAMES and cached.fps == FPS:
+            if cached.names == FEATURE_NAMES and cached.fps == FPS and invalid_features(cached) is None:
                 return cached
         except (OSError, ValueError, KeyError):
             pass
     features = music_features(*load_audio(path))
     try:
         entry.parent.mkdir(parents=True, exist_ok=True)
-        features.save(entry)
+        features.save(entry, force=True)  # replaces a damaged entry (or one another run wrote meanwhile)
     except OSError:  # a read-only or full cache only costs the next call a re-analysis
         pass
     return features
@@ -265,7 +288,9 @@ def _frame_features(y: np.ndarray, chunk: int = _CHUNK_SAMPLES, margin: int = _C
         onset[first:stop] = librosa.onset.onset_strength(S=log_mel, sr=ANALYSIS_SR, hop_length=HOP,
                                                          n_fft=_N_FFT)[local]
 
-        chroma = librosa.feature.chroma_cqt(y=piece, sr=ANALYSIS_SR, hop_length=_CHROMA_HOP, tuning=tuning)
+        with warnings.catch_warnings():  # a song near 2 s: the CQT's lowest octave is shorter than its FFT (padded)
+            warnings.filterwarnings("ignore", message=r"n_fft=\d+ is too large for input signal", category=UserWarning)
+            chroma = librosa.feature.chroma_cqt(y=piece, sr=ANALYSIS_SR, hop_length=_CHROMA_HOP, tuning=tuning)
         centroid = librosa.feature.tonnetz(chroma=chroma)[:4]  # fifths x/y, minor thirds x/y
         chroma_pos = (np.arange(first, stop) * HOP - lo) / _CHROMA_HOP
         grid = np.arange(centroid.shape[1])
@@ -458,14 +483,20 @@ def tempogram_at(onset: np.ndarray, lags: list[float], window: float) -> np.ndar
 
 
 def _windowed_autocorr(o: np.ndarray, lag: int, hann: np.ndarray) -> np.ndarray:
-    """(T,) sum_k w[k] w[k+lag] o[t-c+k] o[t-c+k+lag] / sum_k w[k] w[k+lag], c = len(w) // 2."""
+    """(T,) sum_k w[k] w[k+lag] o[t-c+k] o[t-c+k+lag] / sum_k w[k] w[k+lag], c = len(w) // 2.
+
+    Zero where the window overlaps itself too little to measure anything (below
+    :data:`_MIN_WINDOW_OVERLAP` of its lag-0 weight): on a song shorter than the tempogram window the
+    window is cut to the song, and its longest lags overlap it by a few samples whose weights are 0."""
     import scipy.signal
 
     width = len(hann)
     if lag >= width:
         return np.zeros_like(o)
-    products = o * np.concatenate([o[lag:], np.zeros(lag)])
     kernel = hann[: width - lag] * hann[lag:]
+    if kernel.sum() < _MIN_WINDOW_OVERLAP * np.dot(hann, hann):
+        return np.zeros_like(o)
+    products = o * np.concatenate([o[lag:], np.zeros(lag)])
     padded = np.pad(products, (width // 2, width))
     out = scipy.signal.oaconvolve(padded, kernel[::-1], mode="valid")[: len(o)]
     return out / kernel.sum()

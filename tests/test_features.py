@@ -336,7 +336,7 @@ def test_cache_is_keyed_by_content(tmp_path, monkeypatch):
     # the cache is really read: a doctored entry comes back as it is
     doctored = MusicFeatures(values=first.values + 1.0, beat_times=first.beat_times,
                              tempo_bpm=99.0, duration_s=first.duration_s)
-    doctored.save(entry)
+    doctored.save(entry, force=True)
     again = features_for_file(renamed)
     assert again.tempo_bpm == 99.0 and np.array_equal(again.values, first.values + 1.0)
     assert np.array_equal(features_for_file(renamed, cache=False).values, first.values)

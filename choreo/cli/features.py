@@ -27,7 +27,7 @@ def features_command(
         check_output_path(out, force)
     features = features_for_file(song, cache=not no_cache)
     if out is not None:
-        features.save(out)
+        features.save(out, force=force)
     summary = {"song": str(song), **features.summary(), "out": str(out) if out else None}
     if json_out:
         emit_json(summary)

@@ -13,7 +13,6 @@ the robot name an attribute of the dance box. Degrees and handle frames are roun
 
 from __future__ import annotations
 
-import json
 import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -23,13 +22,14 @@ import numpy as np
 
 from choreo.errors import TrajectoryError
 from choreo.export.base import (ExportPlan, ExportResult, file_metadata, finish_plan, metadata_json, output_joints,
-                                safe_input, select_joints)
+                                safe_input, select_joints, song_name)
 from choreo.export.keyframes import (DEFAULT_TOLERANCE_RAD, Keyframes, fit_keyframes, keyframes_to_trajectory,
                                      monotone_slopes, with_bezier_handles)
 from choreo.fileio import check_output_path, write_bytes_atomic
+from choreo.inputs import optional_json_object, read_bytes
 from choreo.robot.model import Robot
 from choreo.safety import FIRST_KEY_TIME_S
-from choreo.trajectory import Trajectory
+from choreo.trajectory import MAX_DANCE_FILE_BYTES, Trajectory
 
 FORMAT = "choregraphe"
 NAMESPACE = "http://www.ald.softbankrobotics.com/schema/choregraphe/project.xsd"
@@ -111,9 +111,9 @@ def xar_tree(robot: Robot, plan: ExportPlan, meta: dict[str, Any]) -> ET.Element
     timeline = ET.SubElement(dance, "Timeline", {
         "enable": "1", "fps": str(FPS), "start_frame": str(START_FRAME), "end_frame": str(last_frame),
         "size": str(last_frame)})
-    song = meta.get("song_path")
+    song = song_name(meta)
     if song:
-        _music_layer(timeline, Path(str(song)).name)
+        _music_layer(timeline, song)
     actuators = ET.SubElement(timeline, "ActuatorList", {"model": ""})
     index = {n: i for i, n in enumerate(robot.joint_names)}
     for name, source, mult, offset in output_joints(robot):
@@ -182,7 +182,7 @@ def write_choregraphe(path: Path, robot: Robot, trajectory: Trajectory | ExportP
     plan = trajectory if isinstance(trajectory, ExportPlan) else plan_choregraphe(robot, trajectory)
     tree = xar_tree(robot, plan, file_metadata(robot, plan, metadata))
     body = ET.tostring(tree.getroot(), encoding="unicode")
-    write_bytes_atomic(path, ('<?xml version="1.0" encoding="UTF-8" ?>\n' + body + "\n").encode("utf-8"))
+    write_bytes_atomic(path, ('<?xml version="1.0" encoding="UTF-8" ?>\n' + body + "\n").encode("utf-8"), force=force)
     return ExportResult(path, FORMAT, plan)
 
 
@@ -192,18 +192,18 @@ def read_choregraphe_keyframes(path: Path, robot: Robot) -> tuple[Keyframes, dic
     Keys without tangents get smooth automatic slopes (PCHIP-like, as choreo writes them), an
     approximation of Choregraphe's own auto tangents. Hand curves (``unit="1"``) are ignored.
     """
+    data = read_bytes(path, "a dance file", TrajectoryError, MAX_DANCE_FILE_BYTES)
     try:
         parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
-        root = ET.parse(path, parser=parser).getroot()
-    except (OSError, ET.ParseError) as exc:
+        parser.feed(data)
+        root = parser.close()
+    except ET.ParseError as exc:
         raise TrajectoryError(f"{path} is not an XML file: {exc}") from None
+    del data
     meta: dict[str, Any] = {}
     for node in root.iter():
         if node.tag is ET.Comment and (node.text or "").strip().startswith(_COMMENT_TAG.strip()):
-            try:
-                meta = json.loads(node.text.strip()[len(_COMMENT_TAG):])
-            except json.JSONDecodeError:
-                meta = {}
+            meta = optional_json_object(node.text.strip()[len(_COMMENT_TAG):])
             break
     timeline = None
     for node in root.iter():
@@ -212,8 +212,13 @@ def read_choregraphe_keyframes(path: Path, robot: Robot) -> tuple[Keyframes, dic
             break
     if timeline is None:
         raise TrajectoryError(f"{path} has no timeline with motion curves (ActuatorList)")
-    fps = float(timeline.get("fps", FPS))
-    start = int(timeline.get("start_frame", START_FRAME) or START_FRAME)
+    try:
+        fps = float(timeline.get("fps", FPS))
+        start = int(timeline.get("start_frame", START_FRAME) or START_FRAME)
+    except ValueError as exc:
+        raise TrajectoryError(f"{path}: malformed Timeline fps or start_frame ({exc})") from None
+    if not (math.isfinite(fps) and fps > 0):
+        raise TrajectoryError(f"{path}: Timeline fps {fps:g} is not a positive number (Choregraphe uses {FPS:g})")
     curves: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
     skipped: list[str] = []
     try:

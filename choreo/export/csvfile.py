@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from pathlib import Path
 from typing import Any
 
@@ -22,9 +21,10 @@ from choreo.export.base import (ExportPlan, ExportResult, file_metadata, finish_
                                 safe_input, select_joints)
 from choreo.export.keyframes import DEFAULT_TOLERANCE_RAD, Keyframes, key_grid
 from choreo.fileio import check_output_path, write_text_atomic
+from choreo.inputs import optional_json_object, read_text
 from choreo.robot.model import Robot
 from choreo.safety import FIRST_KEY_TIME_S
-from choreo.trajectory import Trajectory
+from choreo.trajectory import MAX_DANCE_FILE_BYTES, Trajectory, check_dance_size
 
 FORMAT = "csv"
 COMMENT_TAG = "# choreo "
@@ -70,40 +70,40 @@ def write_csv(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan,
     writer.writerow(["time_s", *names])
     for t, row in zip(times, angles):
         writer.writerow([f"{t:.{DECIMALS}f}", *(f"{a:.{DECIMALS}f}" for a in row)])
-    write_text_atomic(path, buf.getvalue())
+    write_text_atomic(path, buf.getvalue(), force=force)
     return ExportResult(path, FORMAT, plan)
 
 
 def read_csv(path: Path, robot: Robot) -> Trajectory:
     """A wide CSV (``time_s`` or ``time`` column, joint columns in rad) as a Trajectory.
 
-    Robot joints without a column hold the stand pose; columns of other joints are ignored.
+    Robot joints without a column hold the stand pose; columns of other joints are ignored. The rows
+    and columns are counted against the dance caps before any value is parsed.
     """
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TrajectoryError(f"cannot read {path} as text: {exc}") from None
+    text = read_text(path, "a dance file", TrajectoryError, MAX_DANCE_FILE_BYTES)
     meta: dict[str, Any] = {}
     body = []
     for line in text.splitlines():
         if line.startswith(COMMENT_TAG):
-            try:
-                meta = json.loads(line[len(COMMENT_TAG):])
-            except json.JSONDecodeError:
-                pass
+            meta = optional_json_object(line[len(COMMENT_TAG):])
         elif line.strip() and not line.lstrip().startswith("#"):
             body.append(line)
-    rows = list(csv.reader(body))
-    if len(rows) < 2:
+    del text
+    if len(body) < 2:
         raise TrajectoryError(f"{path} has no header and data rows; write time_s,<joint>,... then one row per frame")
-    header = [h.strip() for h in rows[0]]
+    try:
+        header = [h.strip() for h in next(csv.reader(body[:1]))]
+    except csv.Error as exc:
+        raise TrajectoryError(f"{path}: unreadable header ({exc})") from None
     time_col = next((i for i, h in enumerate(header) if h in ("time_s", "time")), None)
     if time_col is None:
         raise TrajectoryError(f"{path}: no time_s column in the header")
+    check_dance_size(len(body) - 1, len(header) - 1, str(path))
     try:
-        table = np.array([[float(x) for x in r] for r in rows[1:]], dtype=np.float64)
+        table = np.loadtxt(body[1:], delimiter=",", dtype=np.float64, ndmin=2, comments=None, quotechar='"')
     except ValueError as exc:
-        raise TrajectoryError(f"{path}: a value is not a number ({exc})") from None
+        raise TrajectoryError(f"{path}: a value is not a number or a row has another length "
+                              f"({_one_line(exc)})") from None
     if table.ndim != 2 or table.shape[1] != len(header):
         raise TrajectoryError(f"{path}: rows do not all have {len(header)} columns")
     names = [h for i, h in enumerate(header) if i != time_col]
@@ -114,4 +114,11 @@ def read_csv(path: Path, robot: Robot) -> Trajectory:
         if name in index:
             angles[:, j] = table[:, cols[index[name]]]
     meta.update({"format": FORMAT, "missing_joints": missing, "ignored_joints": ignored, "source_path": str(path)})
-    return Trajectory(robot.joint_names, table[:, time_col], angles, meta)
+    try:
+        return Trajectory(robot.joint_names, table[:, time_col], angles, meta)
+    except TrajectoryError as exc:
+        raise TrajectoryError(f"{path}: {exc}") from None
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())

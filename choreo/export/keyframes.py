@@ -31,9 +31,10 @@ from typing import Any
 
 import numpy as np
 
+from choreo.errors import TrajectoryError
 from choreo.robot.model import Robot
 from choreo.safety import CHECK_MARGIN_RAD, FIRST_KEY_TIME_S, check_safe, margin_bounds
-from choreo.trajectory import Trajectory
+from choreo.trajectory import MAX_FRAMES, Trajectory, check_dance_size, check_dance_span
 
 #: Fitting tolerance: interpolated keys stay within 0.5 deg of the dense dance (smooth inputs).
 DEFAULT_TOLERANCE_RAD = math.radians(0.5)
@@ -372,19 +373,56 @@ def keyframes_to_trajectory(keys: Keyframes, period_s: float | None = None,
     Linear and OP2 keys are piecewise linear, so their knots reproduce them exactly; Bezier keys
     are sampled every ``period_s`` (default the keys' control period, the rate the robot itself
     evaluates them at). The move from the start pose to the first key happens before the first
-    frame, as with any choreo dance.
+    frame, as with any choreo dance. Keys read from a file are bounded first (:func:`check_playable`),
+    so no file can ask for more frames than a dance may have.
     """
+    step = check_playable(keys, period_s)
     first, end = keys.first_time_s, keys.end_time_s
-    if keys.interpolation == "bezier" or period_s is not None:
-        step = period_s or keys.control_period_s
+    if step is not None:
         times = np.concatenate([key_grid(end, step, first), [first, end]])
     elif keys.interpolation == "op2":
         times = _op2_knots(keys)[0]
     else:
         times = np.concatenate(keys.times)
     times = np.unique(np.round(times[(times >= first - _EPS) & (times <= end + _EPS)], 9))
+    where = keys.metadata.get("source_path") or "the keyframes"
+    check_dance_size(times.size, len(keys.joint_names), where)
     return Trajectory(keys.joint_names, times, evaluate_keyframes(keys, times),
                       {**keys.metadata, **(metadata or {})})
+
+
+def check_playable(keys: Keyframes, period_s: float | None = None) -> float | None:
+    """Raise :class:`TrajectoryError` unless ``keys`` can be played back within the dance caps of
+    :mod:`choreo.trajectory`, checked before anything proportional to their duration is allocated:
+    keys on every joint, finite times, at most :data:`~choreo.trajectory.MAX_DANCE_S` s and, for a
+    sampled playback, at most :data:`~choreo.trajectory.MAX_FRAMES` samples.
+
+    Returns the sampling period (s) of :func:`keyframes_to_trajectory` (None: the knots themselves).
+    The message names ``keys.metadata["source_path"]`` when a reader set it.
+    """
+    where = keys.metadata.get("source_path") or "the keyframes"
+    joints = len(keys.joint_names)
+    for name, t in zip(keys.joint_names, keys.times):
+        if t.ndim != 1 or t.size == 0:
+            raise TrajectoryError(f"{where}: {name} has no keys")
+        if not np.all(np.isfinite(t)):
+            raise TrajectoryError(f"{where}: {name} has NaN or infinite key times; regenerate or clean it")
+        check_dance_size(t.size, joints, where)
+    first, end = keys.first_time_s, keys.end_time_s
+    check_dance_span(first, end, where)
+    if keys.interpolation == "op2":
+        holds = keys.holds if keys.holds is not None else np.zeros(0)
+        if not np.all(np.isfinite(holds)):
+            raise TrajectoryError(f"{where}: NaN or infinite OP2 holds")
+        check_dance_size(2 * keys.times[0].size + 1, joints, where)
+    if keys.interpolation != "bezier" and period_s is None:
+        return None
+    step = period_s or keys.control_period_s
+    if not (np.isfinite(step) and step > 0):
+        raise TrajectoryError(f"{where}: control period {step} s is not a positive number of seconds")
+    check_dance_size(int(min((end - first) / step, 2.0 * MAX_FRAMES)) + 3, joints,
+                     f"{where} sampled every {step:g} s")
+    return float(step)
 
 
 def fit_error(keys: Keyframes, dense: Trajectory) -> float:

@@ -28,9 +28,10 @@ from choreo.export.base import (ExportPlan, ExportResult, file_metadata, finish_
 from choreo.export.keyframes import (DEFAULT_TOLERANCE_RAD, Keyframes, fit_keyframes, keyframes_to_trajectory,
                                      with_bezier_handles)
 from choreo.fileio import check_output_path, write_text_atomic
+from choreo.inputs import read_json
 from choreo.robot.model import Robot
 from choreo.safety import FIRST_KEY_TIME_S
-from choreo.trajectory import Trajectory
+from choreo.trajectory import MAX_DANCE_FILE_BYTES, Trajectory
 
 FORMAT = "naoqi"
 FORMAT_TAG = "choreo-naoqi"
@@ -102,16 +103,13 @@ def write_naoqi(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan,
     path = check_output_path(Path(path), force)
     plan = trajectory if isinstance(trajectory, ExportPlan) else plan_naoqi(robot, trajectory)
     doc = naoqi_document(robot, plan, file_metadata(robot, plan, metadata))
-    write_text_atomic(path, json.dumps(doc, separators=(",", ":")) + "\n")
+    write_text_atomic(path, json.dumps(doc, separators=(",", ":")) + "\n", force=force)
     return ExportResult(path, FORMAT, plan)
 
 
 def read_naoqi_keyframes(path: Path, robot: Robot, variant: str = "bezier") -> tuple[Keyframes, dict[str, Any]]:
     """Keys (``variant`` ``"bezier"`` or ``"linear"``) and metadata of a NAOqi ``.json``."""
-    try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TrajectoryError(f"{path} is not a JSON file: {exc}") from None
+    doc = read_json(path, "a dance file", TrajectoryError, MAX_DANCE_FILE_BYTES)
     if not isinstance(doc, dict) or ("angleInterpolation" not in doc and "angleInterpolationBezier" not in doc):
         raise TrajectoryError(f"{path} is not a NAOqi dance (no angleInterpolation or angleInterpolationBezier)")
     try:
@@ -123,9 +121,7 @@ def read_naoqi_keyframes(path: Path, robot: Robot, variant: str = "bezier") -> t
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise TrajectoryError(f"{path}: malformed ALMotion lists ({exc}); it was not written by choreo") from None
     index, missing, ignored = select_joints(robot, names, str(path))
-    stand = robot.stand_pose
-    start = np.array([float(doc.get("start_pose", {}).get(n, stand[j])) for j, n in enumerate(robot.joint_names)])
-    period = float(doc.get("control_period_s", PERIOD_S))
+    start, period = _start_and_period(path, doc, robot)
     kt, ka, kh = [], [], []
     for j, name in enumerate(robot.joint_names):
         if name in index:
@@ -136,13 +132,35 @@ def read_naoqi_keyframes(path: Path, robot: Robot, variant: str = "bezier") -> t
             kt.append(np.array([FIRST_KEY_TIME_S])), ka.append(np.array([start[j]]))
             kh.append(np.array([[[-FIRST_KEY_TIME_S / 3, 0.0], [period / 3, 0.0]]]))
     for i, t in enumerate(kt):
-        if t.size == 0 or np.any(np.diff(t) <= 0) or t[0] <= 0:
-            raise TrajectoryError(f"{path}: {robot.joint_names[i]} times must be positive and strictly increasing")
-    meta = dict(doc.get("choreo", {}) or {})
+        if t.size == 0 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0) or t[0] <= 0:
+            raise TrajectoryError(f"{path}: {robot.joint_names[i]} times must be finite, positive and strictly "
+                                  "increasing")
+    meta = dict(doc["choreo"]) if isinstance(doc.get("choreo"), dict) else {}
     meta.update({"format": FORMAT, "missing_joints": missing, "ignored_joints": ignored, "source_path": str(path)})
     keys = Keyframes(robot.joint_names, tuple(kt), tuple(ka), "bezier" if handles is not None else "linear",
                      start, period, handles=tuple(kh) if handles is not None else None, metadata=meta)
     return keys, meta
+
+
+MIN_PERIOD_S, MAX_PERIOD_S = 0.001, 1.0
+"""Control periods (s) a NAOqi file may give: Bezier keys are played back at this rate."""
+
+
+def _start_and_period(path: Path, doc: dict[str, Any], robot: Robot) -> tuple[np.ndarray, float]:
+    """The file's start pose (J,) rad (the stand pose where it has none) and control period (s)."""
+    given = doc.get("start_pose", {})
+    given = given if isinstance(given, dict) else {}
+    try:
+        start = np.array([float(given.get(n, robot.stand_pose[j])) for j, n in enumerate(robot.joint_names)])
+        period = float(doc.get("control_period_s", PERIOD_S))
+    except (TypeError, ValueError) as exc:
+        raise TrajectoryError(f"{path}: malformed start_pose or control_period_s ({exc})") from None
+    if not np.all(np.isfinite(start)):
+        raise TrajectoryError(f"{path}: start_pose holds NaN or infinite angles")
+    if not (np.isfinite(period) and MIN_PERIOD_S <= period <= MAX_PERIOD_S):
+        raise TrajectoryError(f"{path}: control_period_s {period:g} is outside {MIN_PERIOD_S:g} to "
+                              f"{MAX_PERIOD_S:g} s; NAOqi's command cycle is {PERIOD_S:g} s")
+    return start, period
 
 
 def read_naoqi(path: Path, robot: Robot, variant: str = "bezier") -> Trajectory:

@@ -21,8 +21,9 @@ from choreo.errors import TrajectoryError
 from choreo.export.base import ExportPlan, ExportResult, file_metadata, metadata_json, select_joints
 from choreo.export.csvfile import DECIMALS, output_table, plan_sampled
 from choreo.fileio import check_output_path, write_text_atomic
+from choreo.inputs import optional_json_object, read_text
 from choreo.robot.model import Robot
-from choreo.trajectory import Trajectory
+from choreo.trajectory import MAX_DANCE_FILE_BYTES, Trajectory, check_dance_size
 
 FORMAT = "ros"
 COMMENT_TAG = "# choreo "
@@ -74,7 +75,7 @@ def write_ros(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan,
     path = check_output_path(Path(path), force)
     plan = trajectory if isinstance(trajectory, ExportPlan) else plan_ros(robot, trajectory)
     text = COMMENT_TAG + metadata_json(file_metadata(robot, plan, metadata)) + "\n"
-    write_text_atomic(path, text + message_yaml(joint_trajectory(robot, plan)))
+    write_text_atomic(path, text + message_yaml(joint_trajectory(robot, plan)), force=force)
     return ExportResult(path, FORMAT, plan)
 
 
@@ -83,23 +84,22 @@ def read_ros(path: Path, robot: Robot) -> Trajectory:
 
     Robot joints the message does not name hold the stand pose.
     """
+    text = read_text(path, "a dance file", TrajectoryError, MAX_DANCE_FILE_BYTES)
     try:
-        text = Path(path).read_text(encoding="utf-8")
         doc = yaml.load(text, Loader=_LOADER)
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise TrajectoryError(f"{path} is not a YAML file: {exc}") from None
-    meta: dict[str, Any] = {}
+    except yaml.YAMLError as exc:
+        raise TrajectoryError(f"{path} is not a YAML file: {' '.join(str(exc).split())}") from None
+    except RecursionError:  # the pure-Python loader recurses; libyaml stops at 1000 levels itself
+        raise TrajectoryError(f"{path} nests YAML too deep to be a JointTrajectory") from None
     first = text.split("\n", 1)[0]
-    if first.startswith(COMMENT_TAG):
-        try:
-            meta = json.loads(first[len(COMMENT_TAG):])
-        except json.JSONDecodeError:
-            meta = {}
+    meta = optional_json_object(first[len(COMMENT_TAG):]) if first.startswith(COMMENT_TAG) else {}
+    del text
     if isinstance(doc, dict) and "joint_names" not in doc and isinstance(doc.get("trajectory"), dict):
         doc = doc["trajectory"]
     if not isinstance(doc, dict) or "joint_names" not in doc or "points" not in doc:
         raise TrajectoryError(f"{path} is not a JointTrajectory (needs joint_names and points)")
     try:
+        check_dance_size(len(doc["points"]), len(doc["joint_names"]), str(path))
         names = [str(n) for n in doc["joint_names"]]
         stamps = [p["time_from_start"] for p in doc["points"]]
         times = np.array([float(s.get("sec", 0)) + 1e-9 * float(s.get("nanosec", 0)) for s in stamps])
@@ -114,4 +114,7 @@ def read_ros(path: Path, robot: Robot) -> Trajectory:
         if name in index:
             angles[:, j] = positions[:, index[name]]
     meta.update({"format": FORMAT, "missing_joints": missing, "ignored_joints": ignored, "source_path": str(path)})
-    return Trajectory(robot.joint_names, np.round(times, 9), angles, meta)
+    try:
+        return Trajectory(robot.joint_names, np.round(times, 9), angles, meta)
+    except TrajectoryError as exc:
+        raise TrajectoryError(f"{path}: {exc}") from None

@@ -16,7 +16,6 @@ and resampled to 100 fps.
 
 from __future__ import annotations
 
-import tomllib
 import warnings
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import numpy as np
 from choreo.errors import MotionError
 from choreo.human.skeleton import (FPS, JOINTS, REQUIRED_JOINTS, SIDES, HumanMotion, assemble, face_forward,
                                    resample_positions)
+from choreo.inputs import parse_toml
 
 _SIDED = {"Left": "left", "Right": "right"}
 
@@ -105,9 +105,9 @@ def read_joint_map(path: Path) -> dict[str, str]:
     if not path.is_file():
         raise MotionError(f"joint map {path} does not exist; give a TOML file with a [joints] table")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise MotionError(f"joint map {path} is not valid TOML ({exc}); fix the file") from None
+        data = parse_toml(path.read_text(encoding="utf-8"), f"joint map {path}", MotionError)
+    except UnicodeDecodeError as exc:
+        raise MotionError(f"joint map {path} is not UTF-8 text ({exc}); fix the file") from None
     table = data.get("joints", data)
     if not isinstance(table, dict) or not all(isinstance(v, str) for v in table.values()):
         raise MotionError(f"joint map {path}: expected [joints] with human_joint = \"BVH joint name\" lines")

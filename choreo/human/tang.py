@@ -24,7 +24,6 @@ positions are resampled from 25 to 100 fps with a cubic spline.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +33,7 @@ from scipy.ndimage import median_filter, percentile_filter, uniform_filter1d
 
 from choreo.errors import MotionError
 from choreo.human.skeleton import FPS, HumanMotion, assemble, face_forward, resample_positions, unit
+from choreo.inputs import parse_json
 
 TANG_FPS = 25.0
 TANG_POINTS = 23
@@ -91,9 +91,9 @@ def read_tang_raw(folder: Path) -> tuple[np.ndarray, int, Path | None]:
         if not p.is_file():
             raise MotionError(f"{p} is missing; a Tang 2018 sequence folder needs skeletons.json and config.json")
     try:
-        data = json.loads(skel_path.read_text(encoding="utf-8"))
-        config = json.loads(config_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        data = parse_json(skel_path.read_text(encoding="utf-8"), str(skel_path), MotionError)
+        config = parse_json(config_path.read_text(encoding="utf-8"), str(config_path), MotionError)
+    except (OSError, UnicodeDecodeError, MotionError) as exc:
         raise MotionError(f"{folder}: cannot read the sequence JSON ({exc}); the files are damaged") from None
     try:
         skeletons = np.asarray(data["skeletons"], dtype=np.float64)

@@ -9,6 +9,7 @@ Without a dance, the robot turns in its stand pose.
 from __future__ import annotations
 
 import io
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -20,6 +21,7 @@ import numpy as np
 from PIL import Image
 
 from choreo.errors import ChoreoError
+from choreo.export.base import find_song
 from choreo.fileio import check_output_path, write_bytes_atomic
 from choreo.preview import camera as cameras
 from choreo.preview import gl
@@ -36,10 +38,18 @@ TURNTABLE_S = 6.0
 MAX_SIZE = (3840, 2160)
 HEAVY_MESH_FACES = 150_000
 """Visual triangles above which Mesa's software renderer falls well below real time (docs/performance.md)."""
-SONG_KEYS = ("song_path", "audio_path", "song")
-"""Dance metadata keys that may name the dance's song."""
 START_KEYS = ("audio_start_s", "song_start_s", "start_s")
 """Dance metadata keys that may give the song time (s) of the dance's first frame."""
+MEMORY_CAP_BYTES = 2 << 30
+"""Most memory a video preview may plan to hold (2 GiB). Frames are streamed, not kept: what grows
+with the video is a few numbers per frame (poses, camera path), about 1 kB for NAO, beside a fixed set
+of frame buffers. The longest dance choreo plays (61 min) at 120 fps in 4K needs about 0.65 GiB, so only
+a request past the dance caps comes near the cap."""
+MEMORY_AVAILABLE_FRACTION = 0.5
+"""A preview also plans to hold at most this fraction of the memory the system has available."""
+FRAME_BUFFERS = 8
+"""Frame-sized buffers (4 bytes a pixel) a video holds at once: the writer thread's 3, the human panel's
+view, the GL read-back, the YUV conversion and the overlay layers (rounded up)."""
 
 Progress = Callable[[int, int], None]
 
@@ -131,11 +141,12 @@ def render_video(robot: Robot, trajectory: Trajectory | None, output: Path, opti
         raise ChoreoError(f"{output}: the video is written as MP4; give an output name ending in .mp4")
     backend = gl.select_backend()  # no headless GL: fail before simulating
     n = _frame_count(trajectory, options.fps)
+    check_memory(robot, n, options)  # before anything proportional to the frames is allocated
     plan = _plan(robot, trajectory, np.arange(n) / options.fps, options)
     loop_start = time.perf_counter()
     with _FrameMaker(robot, plan, options) as maker, VideoEncoder(
         output, options.width, options.height, options.fps, n, audio=plan.audio, audio_start_s=plan.audio_start_s,
-        bottom_up=not maker.top_down, channels=maker.channels,
+        bottom_up=not maker.top_down, channels=maker.channels, force=force,
     ) as encoder:
         _render_frames(maker, encoder, n, progress)
     finished = time.perf_counter()
@@ -176,7 +187,7 @@ def render_still(robot: Robot, trajectory: Trajectory | None, output: Path, at_s
         frame = maker.frame(0) if maker.top_down else np.flipud(maker.frame(0))
     buffer = io.BytesIO()
     Image.fromarray(frame).save(buffer, format="PNG")
-    write_bytes_atomic(output, buffer.getvalue())
+    write_bytes_atomic(output, buffer.getvalue(), force=force)
     finished = time.perf_counter()
     return _result(robot, plan, options, output, "png", 1, finished - loop_start, finished - started, backend)
 
@@ -188,6 +199,47 @@ def _duration(trajectory: Trajectory | None) -> float:
 
 def _frame_count(trajectory: Trajectory | None, fps: float) -> int:
     return max(1, int(round(_duration(trajectory) * fps)))
+
+
+def memory_bytes(robot: Robot, frames: int, options: PreviewOptions) -> int:
+    """Upper estimate (bytes) of what a video of ``frames`` frames holds: per frame, float64 times,
+    physics steps, poses (nq) and their temporaries (J angles, J controls, nq copies), camera path (16);
+    and :data:`FRAME_BUFFERS` RGBA frames."""
+    per_frame = 8 * (2 + 2 * robot.mj_model.nq + 2 * robot.dof + 16)
+    return int(frames) * per_frame + FRAME_BUFFERS * 4 * options.width * options.height
+
+
+def memory_budget() -> int:
+    """Bytes a preview may plan to hold: :data:`MEMORY_CAP_BYTES`, or less where the system has little available."""
+    available = _available_memory()
+    if available is None:
+        return MEMORY_CAP_BYTES
+    return int(min(MEMORY_CAP_BYTES, MEMORY_AVAILABLE_FRACTION * available))
+
+
+def check_memory(robot: Robot, frames: int, options: PreviewOptions) -> None:
+    """Raise :class:`ChoreoError` if a video of ``frames`` frames would hold more than :func:`memory_budget`."""
+    need, budget = memory_bytes(robot, frames, options), memory_budget()
+    if need > budget:
+        raise ChoreoError(
+            f"the preview would hold about {need / 2**30:.2f} GiB ({frames:,} frames at {options.fps:g} fps, "
+            f"{options.width}x{options.height}), more than the {budget / 2**30:.2f} GiB it may use; "
+            "preview a shorter dance, or lower --fps or --size")
+
+
+def _available_memory() -> int | None:
+    """Memory the system has available (bytes): MemAvailable on Linux, free pages elsewhere; None if unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def _plan(robot: Robot, trajectory: Trajectory | None, times: np.ndarray, options: PreviewOptions,
@@ -227,15 +279,11 @@ def _plan(robot: Robot, trajectory: Trajectory | None, times: np.ndarray, option
 
 
 def _metadata_song(trajectory: Trajectory, warnings: list[str]) -> Path | None:
-    for key in SONG_KEYS:
-        value = trajectory.metadata.get(key)
-        if value:
-            path = Path(str(value)).expanduser()
-            if path.is_file():
-                return path
-            warnings.append(f"the dance's song {path} was not found; the video is silent (give --audio SONG)")
-            return None
-    return None
+    """The song the dance's metadata names, beside the dance file (:func:`choreo.export.base.find_song`)."""
+    song, problem = find_song(trajectory.metadata)
+    if problem:
+        warnings.append(f"{problem}; the video is silent (put the song beside the dance or give --audio SONG)")
+    return song
 
 
 def _metadata_float(metadata: dict[str, Any], keys: tuple[str, ...]) -> float:

@@ -50,12 +50,12 @@ Schema (all angles in rad, velocities in rad/s, torques in N*m, lengths in m)::
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from choreo.errors import RobotConfigError
+from choreo.inputs import parse_toml
 
 CHAIN_NAMES = ("head", "spine", "left_arm", "right_arm", "left_leg", "right_leg")
 
@@ -229,8 +229,5 @@ def load_config(root: Path) -> RobotConfig:
     path = Path(root) / "robot.toml"
     if not path.is_file():
         raise RobotConfigError(f"{path} does not exist; a robot folder needs a robot.toml")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise RobotConfigError(f"{path} is not valid TOML ({exc}); fix the file") from None
+    data = parse_toml(path.read_text(encoding="utf-8"), str(path), RobotConfigError)
     return parse_config(data, Path(root))

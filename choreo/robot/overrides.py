@@ -19,11 +19,11 @@ pose; feet: both). Names are checked against the imported model.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from choreo.errors import RobotImportError
+from choreo.inputs import parse_toml
 
 ALLOWED_TABLES = ("chains", "mapping", "stand", "feet")
 
@@ -51,9 +51,9 @@ def read_overrides(path: Path | None) -> UserOverrides:
     if not path.is_file():
         raise RobotImportError(f"mapping file {path} does not exist; give an existing .toml file")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise RobotImportError(f"mapping file {path} is not valid TOML ({exc}); fix it") from None
+        data = parse_toml(path.read_text(encoding="utf-8"), f"mapping file {path}", RobotImportError)
+    except UnicodeDecodeError as exc:
+        raise RobotImportError(f"mapping file {path} is not UTF-8 text ({exc}); fix it") from None
     unknown = sorted(set(data) - set(ALLOWED_TABLES))
     if unknown:
         raise RobotImportError(f"mapping file {path}: unknown tables {unknown}; use {list(ALLOWED_TABLES)}")
