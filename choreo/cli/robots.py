@@ -1,4 +1,4 @@
-"""``choreo robots``, ``choreo add-robot``, ``choreo simulate``."""
+"""``choreo robots``, ``choreo remove-robot``, ``choreo simulate`` (``add-robot`` is in :mod:`choreo.cli.add_robot`)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from rich.console import Console
 from rich.table import Table
 
 from choreo.cli.app import app, console, emit_json
+from choreo.paths import builtin_robots_dir
 
 
 def robot_summary(robot) -> dict:
@@ -20,8 +21,15 @@ def robot_summary(robot) -> dict:
         "mass_kg": round(robot.mass_kg, 4),
         "height_m": round(robot.height_m, 4),
         "builtin": robot.builtin,
+        "hides_builtin": not robot.builtin and (builtin_robots_dir() / robot.name / "robot.toml").is_file(),
         "path": str(robot.config.root),
     }
+
+
+def _kind(row: dict) -> str:
+    if row["builtin"]:
+        return "built-in"
+    return "user (hides built-in)" if row["hides_builtin"] else "user"
 
 
 @app.command("robots")
@@ -36,8 +44,24 @@ def robots_command(json_out: bool = typer.Option(False, "--json", help="Print a 
     table = Table("name", "DOF", "mass kg", "height m", "kind", "description")
     for r in rows:
         table.add_row(r["name"], str(r["dof"]), f"{r['mass_kg']:.2f}", f"{r['height_m']:.3f}",
-                      "built-in" if r["builtin"] else "user", r["display_name"])
+                      _kind(r), r["display_name"])
     Console().print(table)
+
+
+@app.command("remove-robot")
+def remove_robot_command(
+    name: str = typer.Argument(..., help="The imported robot to delete (see 'choreo robots')."),
+    json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+) -> None:
+    """Delete a robot imported with 'choreo add-robot' (built-in robots cannot be removed). Asks nothing."""
+    from choreo.robot.registry import remove_user_robot
+
+    folder, builtin_again = remove_user_robot(name)
+    if json_out:
+        emit_json({"removed": name, "path": str(folder), "builtin_used_again": builtin_again})
+        return
+    again = f"; the built-in {name} is used again" if builtin_again else ""
+    Console().print(f"removed {name} ({folder}){again}", soft_wrap=True)
 
 
 @app.command("simulate")
@@ -47,19 +71,25 @@ def simulate_command(
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
     per_frame: bool = typer.Option(False, "--per-frame", help="Include F_t for every frame in the JSON."),
 ) -> None:
-    """Play a dance in MuJoCo: fall time t_f, completion ratio t_f/T, limit violations."""
-    from choreo.export import read_dance
+    """Play a dance in MuJoCo: fall time t_f, completion ratio t_f/T, limit violations (exit code 3 if it falls)."""
+    from choreo.logs import quiet_libraries
     from choreo.robot import load_robot
+    from choreo.simulation import read_dance_for
     from choreo.simulation import simulate as simulate_dance
 
+    quiet_libraries()
     bot = load_robot(robot)
-    traj = read_dance(dance, bot)
+    traj, notes = read_dance_for(bot, dance)
     result = simulate_dance(bot, traj)
-    out = {"dance": str(dance), "robot": bot.name, **result.to_dict(per_frame=per_frame)}
+    out = {"dance": str(dance), "robot": bot.name, **result.to_dict(per_frame=per_frame), "notes": notes}
     if json_out:
         emit_json(out)
-        return
-    verdict = "[green]stood[/green]" if not result.fell else f"[red]fell at {result.fall_time_s:.2f} s[/red] ({result.fall_reason})"
-    console.print(f"{bot.name}: {verdict}; completion {100 * result.completion_ratio:.2f} % of {result.duration_s:.2f} s")
-    for v in result.violations:
-        console.print(f"  [yellow]{v.kind} limit[/yellow] {v.joint}: {v.value:.3f} vs {v.limit:.3f} at {v.time_s:.2f} s ({v.count} frames)")
+    else:
+        for note in notes:
+            console.print(f"[yellow]warning:[/yellow] {note}", soft_wrap=True)
+        verdict = "[green]stood[/green]" if not result.fell else f"[red]fell at {result.fall_time_s:.2f} s[/red] ({result.fall_reason})"
+        console.print(f"{bot.name}: {verdict}; completion {100 * result.completion_ratio:.2f} % of {result.duration_s:.2f} s")
+        for v in result.violations:
+            console.print(f"  [yellow]{v.kind} limit[/yellow] {v.joint}: {v.value:.3f} vs {v.limit:.3f} at {v.time_s:.2f} s ({v.count} frames)")
+    if result.fell:
+        raise typer.Exit(3)

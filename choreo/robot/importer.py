@@ -13,6 +13,10 @@ limits and gains (:mod:`~choreo.robot.actuation`), find and test the stand pose
 (:mod:`~choreo.robot.stand`). Everything is built in a temporary folder that replaces the robot
 folder only when the import succeeded. A robot that fails the stand test is still installed, with
 ``stands = false`` and a warning: the user can fix its stand pose or feet with ``--mapping``.
+
+Refused up front (RobotImportError, nothing written): a built-in robot's name without ``force`` (the
+import would hide it), XML entities (:func:`~choreo.robot.meshes.read_description_xml`), and, in the
+readers, files outside the description's folders and NaN, negative or inverted figures.
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ from choreo.robot.chains import BodyPlan, find_body_plan
 from choreo.robot.config import FallCriteria, RobotConfig, load_config, parse_config
 from choreo.robot.import_log import ImportLog
 from choreo.robot.kinematics import KinematicTree
-from choreo.robot.meshes import PackageResolver
+from choreo.robot.meshes import PackageResolver, description_roots, read_description_xml
 from choreo.robot.mjcf_import import read_mjcf
 from choreo.robot.overrides import UserOverrides, check_names, read_overrides
 from choreo.robot.registry import validate_robot_name
@@ -88,17 +92,7 @@ class ImportResult:
 
 
 def _xml_root(path: Path) -> ET.Element:
-    path = Path(path)
-    if not path.exists():
-        raise RobotImportError(f"{path} does not exist; give the path of a URDF or MJCF file")
-    if not path.is_file():
-        raise RobotImportError(f"{path} is not a file; give the path of a URDF or MJCF file")
-    try:
-        return ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise RobotImportError(f"{path} is not valid XML ({exc}); give a URDF or MJCF file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RobotImportError(f"{path} cannot be read ({exc})") from None
+    return read_description_xml(path)
 
 
 def detect_format(path: Path) -> str:
@@ -176,7 +170,11 @@ class RobotImporter:
         self.target = user_robots_dir() / self.name
         self.log = ImportLog()
         if (builtin_robots_dir() / self.name / "robot.toml").is_file():
-            self.log.warn(f"a built-in robot is also called {self.name!r}; this import shadows it")
+            if not force:
+                raise RobotImportError(f"{self.name!r} is the name of a built-in robot, which this import would hide; "
+                                       "choose another name with --name, or pass --force to shadow it")
+            self.log.warn(f"a built-in robot is also called {self.name!r}; this import shadows it "
+                          f"('choreo remove-robot {self.name}' brings it back)")
 
     def run(self) -> ImportResult:
         start = time.perf_counter()
@@ -200,8 +198,9 @@ class RobotImporter:
             resolver = PackageResolver(self.source, self.package_dirs)
             return read_urdf(self.source, resolver, folder, self.log)
         if self.package_dirs:
-            self.log.decide("--package-dir is ignored for MJCF files (MuJoCo resolves their meshes)")
-        return read_mjcf(self.source, folder, self.log)
+            self.log.decide("--package-dir only adds folders the MJCF's files may come from (MuJoCo resolves "
+                            "their paths)")
+        return read_mjcf(self.source, folder, self.log, description_roots(self.source, self.package_dirs))
 
     def _build(self, folder: Path) -> ImportResult:
         src = self._read(folder)

@@ -7,10 +7,18 @@ couplings. Figures the actuators carried (position-servo ``kp``/``kv``, ``forcer
 are read before they go. The root body gets a free joint if it has none. Every body's inertia is
 written out explicitly (as MuJoCo computes it), so that Pinocchio and MuJoCo agree on the masses.
 Mesh and texture files are copied beside the new MJCF; a missing mesh becomes a fitted primitive.
+
+Before MuJoCo reads anything, :func:`check_mjcf_files` walks the file and its ``<include>`` files: every
+file they name (includes, meshes, textures, ...) and the ``<compiler>`` folders must lie inside the
+description's roots (:func:`~choreo.robot.meshes.description_roots`), no ``<!DOCTYPE>`` may declare
+entities, and no number may be NaN or infinite. After compiling, a joint range with lower > upper is
+refused (MuJoCo itself refuses negative masses and zero axes).
 """
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from pathlib import Path
 
 import mujoco
@@ -19,7 +27,7 @@ import numpy as np
 from choreo.errors import RobotImportError
 from choreo.robot.import_log import ImportLog, name_list
 from choreo.robot.inertia import Inertial
-from choreo.robot.meshes import MeshStore
+from choreo.robot.meshes import MeshStore, checked_path, description_roots, nonfinite_number, read_description_xml
 from choreo.robot.primitives import fit_primitive
 from choreo.robot.source import Mimic, SourceJoint, SourceRobot
 
@@ -38,15 +46,72 @@ def _one_line(exc: Exception) -> str:
     return " ".join(str(exc).split())[:300]
 
 
+_FOLDER_ATTRIBUTES = ("assetdir", "meshdir", "texturedir")
+_FOLDER_OF = {"mesh": "meshdir", "skin": "meshdir", "texture": "texturedir", "hfield": "texturedir"}
+
+
+def _mjcf_tree(path: Path, roots: Sequence[Path]) -> list[tuple[Path, ET.Element]]:
+    """The MJCF file and every file it includes (in reading order), each checked with
+    :func:`read_description_xml` and :func:`nonfinite_number`; includes must stay inside ``roots``.
+
+    MuJoCo looks for an include beside the main file first, then beside the including file: both
+    places are checked."""
+    main_dir = path.parent
+    files, stack, seen = [], [path], set()
+    while stack:
+        here = stack.pop()
+        root = read_description_xml(here)
+        where = nonfinite_number(root)
+        if where is not None:
+            raise RobotImportError(f"{here}: {where} is not a finite number; fix the model")
+        files.append((here, root))
+        for include in root.iter("include"):
+            name = include.get("file", "")
+            places = [checked_path(name, folder / name, roots, "<include> file") for folder in (main_dir, here.parent)]
+            found = next((p for p in places if p.is_file()), None)
+            if found is not None and found not in seen:
+                seen.add(found)
+                stack.append(found)
+    return files
+
+
+def check_mjcf_files(path: Path, roots: Sequence[Path]) -> None:
+    """Refuse (RobotImportError) an MJCF that would read a file outside ``roots`` (resolved folders):
+    ``<include>`` files, ``<compiler>`` asset folders, and every ``file*`` attribute (meshes, textures,
+    height fields, skins, models). A file is checked in every folder MuJoCo might look in: its kind's
+    folder (``meshdir``/``texturedir``, else ``assetdir``, else the main file's folder; every value any
+    ``<compiler>`` gives), and the including file's folder. Nothing outside is opened."""
+    path = Path(path).resolve()
+    files = _mjcf_tree(path, roots)
+    folders: dict[str, list[Path]] = {attribute: [] for attribute in _FOLDER_ATTRIBUTES}
+    for _, root in files:
+        for compiler in root.iter("compiler"):
+            for attribute in _FOLDER_ATTRIBUTES:
+                value = compiler.get(attribute)
+                if value:
+                    folders[attribute].append(checked_path(value, path.parent / value, roots, f"<compiler {attribute}>"))
+    everywhere = [path.parent, *folders["assetdir"], *folders["meshdir"], *folders["texturedir"]]
+    for here, root in files:
+        for element in root.iter():
+            kind = _FOLDER_OF.get(str(element.tag))
+            bases = (folders[kind] or folders["assetdir"] or [path.parent]) if kind else everywhere
+            for attribute, value in element.attrib.items():
+                if attribute.startswith("file") and value and element.tag != "include":
+                    for folder in dict.fromkeys([*bases, here.parent]):
+                        checked_path(value, folder / value, roots, f"<{element.tag} {attribute}>")
+
+
 class MjcfReader:
     """Builds the :class:`SourceRobot` of one MJCF file."""
 
-    def __init__(self, path: Path, robot_dir: Path, log: ImportLog) -> None:
+    def __init__(self, path: Path, robot_dir: Path, log: ImportLog, roots: Sequence[Path] | None = None) -> None:
         self.path = Path(path).resolve()
         self.robot_dir = Path(robot_dir)
         self.log = log
+        self.roots = tuple(roots) if roots is not None else description_roots(self.path)
 
     def read(self) -> SourceRobot:
+        check_mjcf_files(self.path, self.roots)
         try:
             spec = mujoco.MjSpec.from_file(str(self.path))
         except Exception as exc:
@@ -64,6 +129,7 @@ class MjcfReader:
             raise RobotImportError(f"{self.path} does not compile in MuJoCo ({reason}); fix the model") from None
         finally:
             spec.compiler.fusestatic = fusestatic
+        _check_ranges(model, self.path)
         joints = self._joints(model)
         self._remove_controls()
         self._bake_inertias(model)
@@ -115,7 +181,7 @@ class MjcfReader:
         for mesh in list(spec.meshes):
             if not mesh.file:
                 continue  # mesh given by vertices
-            source = _asset_path(model_dir, mesh.file, mesh_dir)
+            source = checked_path(mesh.file, _asset_path(model_dir, mesh.file, mesh_dir), self.roots)
             try:
                 if not source.is_file():
                     raise FileNotFoundError(mesh.file)
@@ -126,7 +192,7 @@ class MjcfReader:
         textures = MeshStore(self.robot_dir / TEXTURE_FOLDER, convert=False)
         for tex in spec.textures:
             if tex.file:
-                source = _asset_path(model_dir, tex.file, texture_dir)
+                source = checked_path(tex.file, _asset_path(model_dir, tex.file, texture_dir), self.roots, "texture")
                 if source.is_file():
                     tex.file = textures.add(source)
                 else:
@@ -248,6 +314,17 @@ class MjcfReader:
         self.spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_AUTO
 
 
-def read_mjcf(path: Path, robot_dir: Path, log: ImportLog) -> SourceRobot:
-    """Read an MJCF into a :class:`SourceRobot`; meshes are copied to ``robot_dir/meshes``."""
-    return MjcfReader(path, robot_dir, log).read()
+def _check_ranges(model: mujoco.MjModel, path: Path) -> None:
+    """RobotImportError for a joint whose range has lower > upper (MuJoCo compiles it as unlimited)."""
+    for j in range(model.njnt):
+        lower, upper = (float(v) for v in model.jnt_range[j])
+        if lower > upper:
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"#{j}"
+            raise RobotImportError(f"{path}: joint {name}: range lower {lower:g} > upper {upper:g}; "
+                                   "fix the joint's range (swap the two values?)")
+
+
+def read_mjcf(path: Path, robot_dir: Path, log: ImportLog, roots: Sequence[Path] | None = None) -> SourceRobot:
+    """Read an MJCF into a :class:`SourceRobot`; meshes are copied to ``robot_dir/meshes``. Its files must
+    lie inside ``roots`` (default: :func:`~choreo.robot.meshes.description_roots` of ``path``)."""
+    return MjcfReader(path, robot_dir, log, roots).read()

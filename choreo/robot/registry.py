@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+import shutil
+import tempfile
 from pathlib import Path
 
 from choreo.errors import ChoreoError, RobotNotFoundError
@@ -63,3 +65,33 @@ def load_robot(name: str) -> Robot:
 def list_robots() -> list[Robot]:
     """Every robot, once per name (user robots shadow built-in ones)."""
     return [load_robot(n) for n in robot_names()]
+
+
+def remove_user_robot(name: str) -> tuple[Path, bool]:
+    """Delete the imported robot ``name`` from :func:`~choreo.paths.user_robots_dir`.
+
+    Returns (the folder removed, whether a built-in robot of that name is used again). The folder is
+    first renamed to a hidden name (robots are never listed from one), then deleted, so an interrupted
+    removal leaves no half-deleted robot. Raises RobotNotFoundError for a built-in robot that no import
+    shadows, or an unknown name.
+    """
+    validate_robot_name(name)
+    folder = user_robots_dir() / name
+    builtin = (builtin_robots_dir() / name / "robot.toml").is_file()
+    if not (folder / "robot.toml").is_file():
+        if builtin:
+            raise RobotNotFoundError(f"{name!r} is a built-in robot and cannot be removed; "
+                                     "only robots imported with 'choreo add-robot' can")
+        imported = [p.name for p, is_builtin in robot_dirs() if not is_builtin]
+        raise RobotNotFoundError(f"no imported robot {name!r} (imported: {', '.join(imported) or 'none'}; "
+                                 f"built-in: {', '.join(p.name for p, b in robot_dirs() if b) or 'none'}); "
+                                 "see 'choreo robots'")
+    _CACHE.pop(folder.resolve(), None)
+    doomed = Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=".removed", dir=folder.parent))
+    try:
+        folder.rename(doomed / name)
+    except OSError as exc:
+        doomed.rmdir()
+        raise ChoreoError(f"cannot remove {folder} ({exc}); check its permissions") from None
+    shutil.rmtree(doomed, ignore_errors=True)
+    return folder, builtin

@@ -15,6 +15,9 @@ What the builder does (each choice goes to the import log):
 - Inertias that are not physical (not positive definite, triangle inequality) or not plausible
   (radius of gyration far beyond the link's size, e.g. wrong units) are replaced by the inertia of the
   link's bounding box at the URDF mass. Moving links without mass get 0.1 g.
+- Refused before any file is copied (RobotImportError naming the link or joint): NaN or infinite
+  numbers, negative masses, a zero or malformed joint axis, lower limit > upper, negative damping or
+  friction, and mesh paths that leave the description's folders (:mod:`choreo.robot.meshes`).
 - Collision geoms touch the floor but not each other (``contype=1, conaffinity=0``): URDF collision
   shapes usually overlap at the joints, which would lock them.
 """
@@ -39,7 +42,7 @@ from choreo.robot.inertia import (
     principal_axes,
     size_from_mass,
 )
-from choreo.robot.meshes import MeshStore, PackageResolver, mesh_bounds
+from choreo.robot.meshes import MeshStore, PackageResolver, mesh_bounds, nonfinite_number, read_description_xml
 from choreo.robot.primitives import Primitive, fit_primitive
 from choreo.robot.source import Mimic, SourceJoint, SourceRobot
 
@@ -54,6 +57,40 @@ def _quat(rotation: np.ndarray) -> np.ndarray:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(rotation, dtype=np.float64).reshape(9))
     return q
+
+
+def _check_links(path: Path, robot) -> None:
+    """RobotImportError for a link with a negative mass (numbers are finite: checked on the XML)."""
+    for link in robot.links:
+        mass = link.inertial.mass if link.inertial is not None else None
+        if mass is not None and mass < 0:
+            raise RobotImportError(f"{path}: link {link.name}: mass {mass:g} kg is negative; give a mass >= 0")
+
+
+def _check_joints(path: Path, robot) -> None:
+    """RobotImportError for a moving joint with a zero or malformed axis, lower limit > upper, or
+    negative damping or friction."""
+    for j in robot.joints:
+        if j.type in ("fixed", "floating", "planar"):
+            continue
+        if j.axis is not None:
+            axis = np.asarray(j.axis, dtype=np.float64)
+            if axis.shape != (3,):
+                raise RobotImportError(f"{path}: joint {j.name}: <axis xyz> needs 3 numbers, got {axis.size}")
+            if np.linalg.norm(axis) < 1e-9:
+                raise RobotImportError(f"{path}: joint {j.name}: <axis xyz=\"0 0 0\"> is zero; give the joint's "
+                                       "rotation (or slide) direction, e.g. xyz=\"0 1 0\"")
+        limit = j.limit
+        if j.type != "continuous" and limit is not None and limit.lower is not None and limit.upper is not None \
+                and float(limit.lower) > float(limit.upper):
+            raise RobotImportError(f"{path}: joint {j.name}: lower limit {float(limit.lower):g} > upper limit "
+                                   f"{float(limit.upper):g}; fix the <limit> (swap the two values?)")
+        dyn = j.dynamics
+        for figure in ("damping", "friction"):
+            value = getattr(dyn, figure, None) if dyn is not None else None
+            if value is not None and float(value) < 0:
+                raise RobotImportError(f"{path}: joint {j.name}: {figure} {float(value):g} is negative; "
+                                       "give a value >= 0")
 
 
 @dataclass
@@ -106,6 +143,9 @@ class UrdfReader:
     def _load(self):
         import yourdfpy
 
+        where = nonfinite_number(read_description_xml(self.path))  # also refuses XML entities
+        if where is not None:
+            raise RobotImportError(f"{self.path}: {where} is not a finite number; fix the URDF")
         try:
             urdf = yourdfpy.URDF.load(str(self.path), build_scene_graph=False, load_meshes=False,
                                       load_collision_meshes=False)
@@ -118,6 +158,12 @@ class UrdfReader:
 
     def read(self) -> SourceRobot:
         robot = self._load()
+        _check_links(self.path, robot)
+        _check_joints(self.path, robot)
+        for link in robot.links:  # every mesh path is checked before any file is copied
+            for element in [*link.visuals, *link.collisions]:
+                if element.geometry is not None and element.geometry.mesh is not None:
+                    self.resolver.resolve(element.geometry.mesh.filename)
         self.links = {link.name: link for link in robot.links}
         self.materials = {m.name: m for m in robot.materials if m.name}
         child_joint: dict[str, object] = {}
@@ -310,9 +356,7 @@ class UrdfReader:
             self._build(child, body)
 
     def _add_joint(self, body: mujoco.MjsBody, j) -> None:
-        axis = np.asarray(j.axis if j.axis is not None else [1.0, 0.0, 0.0], dtype=np.float64)
-        if np.linalg.norm(axis) < 1e-9:
-            axis = np.array([1.0, 0.0, 0.0])
+        axis = np.asarray(j.axis if j.axis is not None else [1.0, 0.0, 0.0], dtype=np.float64)  # URDF default
         kind = mujoco.mjtJoint.mjJNT_SLIDE if j.type == "prismatic" else mujoco.mjtJoint.mjJNT_HINGE
         joint = body.add_joint(name=j.name, type=kind, axis=axis / np.linalg.norm(axis))
         limit = j.limit
