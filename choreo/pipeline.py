@@ -22,6 +22,7 @@ import choreo
 from choreo.audio import audio_hash
 from choreo.errors import VerificationError
 from choreo.export import ExportPlan, ExportResult, format_for, plan_export, write_dance
+from choreo.export.base import sha256_file
 from choreo.features import features_for_file
 from choreo.fileio import check_output_path
 from choreo.repair import repair
@@ -69,17 +70,39 @@ class DanceReport:
         }
 
 
-class _Stopwatch:
-    def __init__(self) -> None:
+ProgressCallback = Callable[[str, float, float], None]
+"""``progress(stage, done, total)``: ``done`` of ``total`` units of one of :data:`STAGES` (seconds of
+dance for ``verification``, simulations for ``repair``, 1 for the others). A stage is reported at 0
+when it starts and at ``total`` when it ends; in between ``done`` only grows."""
+
+STAGES = ("features", "generation", "safety", "export_fit", "verification", "repair", "write")
+
+
+class _Stages:
+    """Times each stage (s, summed if it runs again) and reports its progress to ``progress``."""
+
+    def __init__(self, progress: ProgressCallback | None) -> None:
         self.timings: dict[str, float] = {}
+        self._progress = progress or (lambda _stage, _done, _total: None)
 
     @contextmanager
-    def stage(self, name: str) -> Iterator[None]:
+    def stage(self, name: str, total: float = 1.0) -> Iterator[Callable[[float], None]]:
+        """Run a stage; the ``tick(done)`` it yields reports progress (clipped to [last, total])."""
+        last = 0.0
+
+        def tick(done: float) -> None:
+            nonlocal last
+            if done > last:
+                last = min(float(total), float(done))
+                self._progress(name, last, total)
+
         start = time.perf_counter()
+        self._progress(name, 0.0, total)
         try:
-            yield
+            yield tick
         finally:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - start
+        self._progress(name, total, total)
 
 
 def make_dance(
@@ -92,69 +115,45 @@ def make_dance(
     seed: int = 0,
     force: bool = False,
     max_repair_rounds: int = 12,
-    progress: Callable[[str], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> DanceReport:
     """Generate, make safe, verify (repairing if needed) and export a dance of ``song`` for ``robot``.
 
-    Raises :class:`~choreo.errors.VerificationError` (exit code 3) and writes nothing if the dance
-    still falls after repair, unless ``force`` (then it is written and marked unverified).
+    ``progress(stage, done, total)`` hears each stage (:data:`ProgressCallback`). Raises
+    :class:`~choreo.errors.VerificationError` (exit code 3) and writes nothing if the dance still
+    falls after repair, unless ``force`` (then it is written and marked unverified).
     """
     from choreo.generator import generate
     from choreo.training.checkpoint import default_checkpoint, load_model
 
-    say = progress or (lambda _msg: None)
-    clock = _Stopwatch()
+    stages = _Stages(progress)
     output = Path(output)
     fmt = format_for(output, format)
     check_output_path(output, force)
     song = Path(song)
 
-    with clock.stage("features"):
-        say("analysing the music")
+    with stages.stage("features"):
         features = features_for_file(song)
         song_sha = audio_hash(song)
-    with clock.stage("generation"):
-        say("generating the dance")
+    with stages.stage("generation"):
         ckpt_path = Path(checkpoint) if checkpoint is not None else default_checkpoint(robot.name)
         model = load_model(ckpt_path, robot)
         _seed_everything(seed)
         angles = generate(model, features.values, robot=robot)
         raw = Trajectory.from_fps(robot.joint_names, angles, FPS)
-    with clock.stage("safety"):
+    with stages.stage("safety"):
         dense = make_safe(robot, raw)
 
     simulator = Simulator(robot, nthread=1)
-    resafe = lambda t: make_safe(robot, t, ramps=True)  # noqa: E731
-
-    def exact(traj: Trajectory) -> SimulationResult:
-        """Play the keys the file will hold (after fitting and quantisation)."""
-        nonlocal plan
-        plan = plan_export(robot, traj, fmt)
-        return simulator.play(plan.played)
-
     try:
-        say("verifying in MuJoCo")
-        with clock.stage("export_fit"):
+        with stages.stage("export_fit"):
             plan: ExportPlan = plan_export(robot, dense, fmt)
-        with clock.stage("verification"):
-            final = simulator.play(plan.played)
+        with stages.stage("verification", plan.played.duration_s) as tick:
+            final = simulator.play(plan.played, progress=lambda done_s, _total_s: tick(done_s))
         history: list[dict] = [{"round": 0, "fall_time_s": final.fall_time_s}]
         repaired = final.fell
         if final.fell:
-            say(f"the robot fell at {final.fall_time_s:.2f} s: repairing")
-            with clock.stage("repair"):
-                # Search on the dense dance (fast), then check the exact keys; if only the keys fall,
-                # go on with the exact keys as the judge.
-                fixed = repair(robot, dense, simulator.play, make_safe=resafe, max_rounds=max_repair_rounds)
-                history = fixed.history
-                final = exact(fixed.trajectory)
-                history.append({"round": "keys", "fall_time_s": final.fall_time_s})
-                if final.fell and fixed.completed and max_repair_rounds > 0:
-                    again = repair(robot, fixed.trajectory, exact, make_safe=resafe,
-                                   max_rounds=max(2, max_repair_rounds // 3))
-                    history += [{**h, "judge": "keys"} for h in again.history[1:]]
-                    final = again.result
-                    plan = plan_export(robot, again.trajectory, fmt)
+            final, plan, history = _repair(robot, dense, fmt, simulator, stages, max_repair_rounds)
     finally:
         simulator.close()
 
@@ -169,25 +168,73 @@ def make_dance(
         "verified": verified,
         "repaired": repaired,
         "seed": seed,
-        "song_path": str(song.resolve()),
+        "song_file": song.name,
         "song_sha256": song_sha,
-        "checkpoint": str(ckpt_path),
+        **checkpoint_metadata(ckpt_path),
         "tempo_bpm": features.tempo_bpm,
         "music_offset_s": 0.0,
     }
-    with clock.stage("write"):
-        say(f"writing {output}")
-        written: ExportResult = write_dance(output, robot, plan, fmt, force=True, metadata=metadata)
+    with stages.stage("write"):
+        written: ExportResult = write_dance(output, robot, plan, fmt, force=force, metadata=metadata)
     return DanceReport(
         output=written.path, format=fmt, duration_s=plan.played.duration_s,
         completion_ratio=final.completion_ratio, verified=verified, repaired=repaired,
         keys=written.key_count, seed=seed, checkpoint=str(ckpt_path), song_sha256=song_sha,
-        timings_s=clock.timings, repair_history=history, fall_time_s=final.fall_time_s,
+        timings_s=stages.timings, repair_history=history, fall_time_s=final.fall_time_s,
         extra={"robot": robot.name, "choreo_version": choreo.__version__,
                "fit_error_deg": round(float(np.degrees(written.fit_error_rad)), 4),
                "extra_paths": [str(p) for p in getattr(written, "extra_paths", ())],
                **({"start_page": written.details["start_page"]} if "start_page" in written.details else {})},
     )
+
+
+def _repair(robot: Robot, dense: Trajectory, fmt: str, simulator: Simulator, stages: _Stages,
+            max_rounds: int) -> tuple[SimulationResult, ExportPlan, list[dict]]:
+    """Repair a dance whose keys fell: the result of its final keys, their plan and the rounds' history.
+
+    The search runs on the dense dance (fast), then the exact keys are checked; if only the keys
+    fall, it goes on with the exact keys as the judge. Progress counts simulations (at most
+    ``max_rounds + 1``, one for the keys, ``max(2, max_rounds // 3) + 1``).
+    """
+    resafe = lambda t: make_safe(robot, t, ramps=True)  # noqa: E731
+    second_rounds = max(2, max_rounds // 3)
+    with stages.stage("repair", (max_rounds + 1) + 1 + (second_rounds + 1)) as tick:
+        done = 0
+
+        def judge_dense(traj: Trajectory) -> SimulationResult:
+            nonlocal done
+            result = simulator.play(traj, progress=lambda d, t: tick(done + (d / t if t > 0 else 0.0)))
+            done += 1
+            tick(done)
+            return result
+
+        plan: ExportPlan | None = None
+
+        def judge_keys(traj: Trajectory) -> SimulationResult:
+            """Play the keys the file will hold (after fitting and quantisation)."""
+            nonlocal plan
+            plan = plan_export(robot, traj, fmt)
+            return judge_dense(plan.played)
+
+        fixed = repair(robot, dense, judge_dense, make_safe=resafe, max_rounds=max_rounds)
+        history = fixed.history
+        final = judge_keys(fixed.trajectory)
+        history.append({"round": "keys", "fall_time_s": final.fall_time_s})
+        if final.fell and fixed.completed and max_rounds > 0:
+            again = repair(robot, fixed.trajectory, judge_keys, make_safe=resafe, max_rounds=second_rounds)
+            history += [{**h, "judge": "keys"} for h in again.history[1:]]
+            final = again.result
+            plan = plan_export(robot, again.trajectory, fmt)
+    return final, plan, history
+
+
+def checkpoint_metadata(path: Path) -> dict[str, str]:
+    """What a dance file says of its model: ``checkpoint`` (its folder and file name, e.g.
+    ``nao/model.pt``, no absolute path) and ``checkpoint_sha256`` (of the file's bytes)."""
+    from choreo.training.checkpoint import model_path
+
+    file = model_path(Path(path))
+    return {"checkpoint": f"{file.parent.name}/{file.name}", "checkpoint_sha256": sha256_file(file)}
 
 
 def _seed_everything(seed: int) -> None:

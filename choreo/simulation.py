@@ -15,18 +15,27 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from choreo.errors import ChoreoError, TrajectoryError
+from choreo.logs import route_mujoco_messages
 from choreo.robot.model import Robot
 from choreo.trajectory import FPS, Trajectory
 
 CHUNK_S = 1.0
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+SimulationProgress = Callable[[float, float], None]
+"""``progress(done_s, total_s)``: seconds of dance simulated so far, of ``total_s``."""
+
+route_mujoco_messages()  # MuJoCo's warnings go to Python logging, never to MUJOCO_LOG.TXT
 
 
 @dataclass(frozen=True)
@@ -148,15 +157,21 @@ class Simulator:
         mujoco.mj_getState(self.model, d, state, _STATE_SPEC)
         return state
 
-    def play(self, trajectory: Trajectory, stop_at_fall: bool = True) -> SimulationResult:
-        """Play one dance (its columns in any order)."""
-        return self.play_many([trajectory], stop_at_fall=stop_at_fall)[0]
+    def play(self, trajectory: Trajectory, stop_at_fall: bool = True,
+             progress: SimulationProgress | None = None) -> SimulationResult:
+        """Play one dance (its columns in any order); ``progress`` as in :meth:`play_many`."""
+        return self.play_many([trajectory], stop_at_fall=stop_at_fall, progress=progress)[0]
 
-    def play_many(self, trajectories: list[Trajectory], stop_at_fall: bool = True) -> list[SimulationResult]:
-        """Play several dances of possibly different lengths together."""
+    def play_many(self, trajectories: list[Trajectory], stop_at_fall: bool = True,
+                  progress: SimulationProgress | None = None) -> list[SimulationResult]:
+        """Play several dances of possibly different lengths together.
+
+        ``progress(done_s, total_s)`` is called after each chunk with the simulated time of the
+        batch (its longest dance: ``total_s``), and with ``(total_s, total_s)`` at the end.
+        """
         results = []
         ordered = [t.reorder(self.robot.joint_names) for t in trajectories]
-        outcome = self._run(ordered, stop_at_fall)
+        outcome = self._run(ordered, stop_at_fall, progress)
         for traj, (fall_step, reason, simulated) in zip(ordered, outcome):
             fall_time = None if fall_step is None else fall_step * self.timestep
             if fall_time is not None and fall_time > traj.duration_s:
@@ -179,7 +194,8 @@ class Simulator:
         times = (first_tick + np.arange(nticks)) * self.control_period
         return self.robot.ctrl_from_angles(traj.sample(times))
 
-    def _run(self, trajs: list[Trajectory], stop_at_fall: bool) -> list[tuple[int | None, str | None, float]]:
+    def _run(self, trajs: list[Trajectory], stop_at_fall: bool,
+             progress: SimulationProgress | None = None) -> list[tuple[int | None, str | None, float]]:
         m = self.model
         n = len(trajs)
         total_ticks = [max(1, math.ceil(t.duration_s / self.control_period - 1e-9)) for t in trajs]
@@ -214,6 +230,10 @@ class Simulator:
                     next_active.append(i)
             active = next_active
             tick += chunk_ticks
+            if progress is not None:
+                progress(min(tick, max(total_ticks)) * self.control_period, max(total_ticks) * self.control_period)
+        if progress is not None and tick < max(total_ticks):  # the batch fell before its end
+            progress(max(total_ticks) * self.control_period, max(total_ticks) * self.control_period)
         return [(fall_step[i], reason[i], done_ticks[i] * self.control_period) for i in range(n)]
 
     def _rollout(self, initial: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -249,3 +269,58 @@ def simulate(robot: Robot, trajectory: Trajectory, stop_at_fall: bool = True, nt
     robot.check_joint_names(trajectory.joint_names)
     with Simulator(robot, nthread=nthread) as sim:
         return sim.play(trajectory, stop_at_fall=stop_at_fall)
+
+
+def read_dance_for(robot: Robot, path: Path | str) -> tuple[Trajectory, list[str]]:
+    """Read a dance file to play it on ``robot``: the dance (robot joint order) and notes for the user.
+
+    Raises :class:`~choreo.errors.TrajectoryError` when the file was made for another robot whose
+    joints differ (naming the robot and the joints), or, for a ``.npz``, when its joints are not
+    exactly the robot's. Notes: a dance made for another robot with the same joints; joints the file
+    does not move (held at the stand pose) or names that the robot does not have (ignored).
+    """
+    from choreo.export import read_dance
+    from choreo.export.base import named_robot
+
+    try:
+        trajectory = read_dance(path, robot)
+    except ChoreoError:
+        other = named_robot(path)
+        if other and other != robot.name:
+            raise TrajectoryError(f"{path} was made for robot {other}, not {robot.name}; "
+                                  f"pass --robot {other}") from None
+        raise
+    meta = trajectory.metadata
+    names = trajectory.joint_names
+    missing = list(meta.get("missing_joints") or [n for n in robot.joint_names if n not in names])
+    unknown = list(meta.get("ignored_joints") or [n for n in names if n not in robot.joint_names
+                                                  and n not in {c.name for c in robot.config.coupled}])
+    made_for = meta.get("robot") if isinstance(meta.get("robot"), str) else None
+    if made_for and made_for != robot.name and (missing or unknown):
+        raise TrajectoryError(f"{path} was made for robot {made_for}, not {robot.name}: "
+                              f"{_joint_differences(robot, missing, unknown)}; pass --robot {made_for}")
+    if "missing_joints" not in meta:  # a .npz holds exactly its columns: nothing to fill in
+        robot.check_joint_names(names)
+    notes = []
+    if made_for and made_for != robot.name:
+        notes.append(f"{path} was made for robot {made_for}; its joints are {robot.name}'s, so it plays as is")
+    if missing:
+        notes.append(f"{path} does not move {_names(missing)}: held at the stand pose")
+    if unknown:
+        notes.append(f"{path} names {_names(unknown)}, which robot {robot.name} does not have: ignored")
+    return trajectory.with_metadata(source_path=str(path)), notes
+
+
+def _joint_differences(robot: Robot, missing: list[str], unknown: list[str]) -> str:
+    parts = []
+    if unknown:
+        parts.append(f"{robot.name} has no {_names(unknown, 4)}")
+    if missing:
+        parts.append(f"the file lacks {_names(missing, 4)}")
+    return "; ".join(parts)
+
+
+def _names(names: list[str], shown: int = 6) -> str:
+    """``"joint A, B and 3 more"``: a list of joint names for a message."""
+    text = ", ".join(names[:shown])
+    return f"joints {text}" + (f" and {len(names) - shown} more" if len(names) > shown else "")

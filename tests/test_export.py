@@ -39,7 +39,7 @@ from choreo.trajectory import Trajectory
 
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 KINDS = ("noise", "smooth", "constant", "spikes", "nan", "out_of_range", "steps")
-META = {"completion_ratio": 0.97, "verified": True, "repaired": 2, "seed": 11, "song_path": "music/song.mp3",
+META = {"completion_ratio": 0.97, "verified": True, "repaired": 2, "seed": 11, "song_file": "song.mp3",
         "song_sha256": "ab" * 32}
 NAO_FORMATS = ("naoqi", "choregraphe", "csv", "ros", "choreo")
 OP2_FORMATS = ("op2", "csv", "ros", "choreo")
@@ -239,7 +239,7 @@ def check_grid_file(robot: Robot, fmt: str, path: Path) -> None:
         assert np.array_equal(angles[:, names.index(c.name)], angles[:, names.index(c.source)])
 
 
-def check_file(robot: Robot, fmt: str, path: Path, result, song: str | None = META["song_path"]) -> None:
+def check_file(robot: Robot, fmt: str, path: Path, result, song: str | None = META["song_file"]) -> None:
     if fmt == "naoqi":
         check_naoqi_file(robot, path)
     elif fmt == "choregraphe":

@@ -7,6 +7,18 @@ from pathlib import Path
 import typer
 
 from choreo.cli.app import app, console, emit_json
+from choreo.cli.progress import StageBar
+
+#: What the user reads while each stage of :func:`choreo.pipeline.make_dance` runs.
+STAGE_LABELS = {
+    "features": "analysing the music",
+    "generation": "generating the dance",
+    "safety": "applying the robot's limits",
+    "export_fit": "fitting the file's keys",
+    "verification": "verifying in MuJoCo",
+    "repair": "the robot fell: repairing",
+    "write": "writing",
+}
 
 
 @app.command("dance")
@@ -19,21 +31,26 @@ def dance_command(
     seed: int = typer.Option(0, "--seed", help="Random seed, recorded in the file."),
     force: bool = typer.Option(False, "--force", help="Overwrite the output; export even if unverified."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-    verbose: bool = typer.Option(False, "--verbose", "-v", help="Print the time of each stage."),
+    verbose: bool = typer.Option(False, "--verbose", "-v",
+                                 help="Print the time of each stage, and the libraries' warnings."),
 ) -> None:
     """Generate a dance for SONG, check it in MuJoCo (repairing it if it falls) and export it."""
+    from choreo.logs import quiet_libraries
     from choreo.pipeline import make_dance
     from choreo.robot import load_robot
 
+    quiet_libraries(verbose)
     bot = load_robot(robot)
-    quiet = json_out
-    report = make_dance(song, bot, export, format=format, checkpoint=checkpoint, seed=seed, force=force,
-                        progress=None if quiet else (lambda msg: console.print(f"[dim]{msg}…[/dim]")))
+    labels = {**STAGE_LABELS, "write": f"writing {export}"}
+    with StageBar(console, labels, quiet=json_out, lines=True) as bar:
+        report = make_dance(song, bot, export, format=format, checkpoint=checkpoint, seed=seed, force=force,
+                            progress=bar)
     if json_out:
         emit_json(report.to_dict())
         return
     status = "[green]verified[/green]" if report.verified else "[red]UNVERIFIED (--force)[/red]"
-    fixed = ", repaired" if report.repaired else ""
+    fell = report.repair_history[0].get("fall_time_s") if report.repair_history else None
+    fixed = f", repaired (it fell at {fell:.2f} s before)" if report.repaired and fell is not None else ""
     console.print(f"{report.output}: {report.format}, {report.keys} keys, {report.duration_s:.1f} s, "
                   f"completion {100 * report.completion_ratio:.1f} %, {status}{fixed}")
     if "start_page" in report.extra:

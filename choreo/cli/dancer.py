@@ -24,9 +24,11 @@ def retarget_command(
 ) -> None:
     """Retarget a human dance onto a robot: joint angles at 100 fps (no balance: the Direct baseline)."""
     from choreo.human import load_motion
+    from choreo.logs import quiet_libraries
     from choreo.retarget import RetargetOptions, Retargeter, limb_errors
     from choreo.robot import load_robot
 
+    quiet_libraries()
     if out.suffix.lower() != ".npz":
         raise ChoreoError(f"{out}: the output of 'choreo retarget' is a choreo dance; give a .npz file name")
     check_output_path(out, force)
@@ -36,7 +38,7 @@ def retarget_command(
     traj = retargeter.trajectory(human)
     errors = limb_errors(retargeter, human, traj.angles)
     traj = traj.with_metadata(limb_error_deg={e.segment: round(e.mean_deg, 3) for e in errors})
-    traj.save(out)
+    traj.save(out, force=force)
     result = {
         "dance": str(dance),
         "robot": bot.name,
@@ -74,8 +76,10 @@ def prepare_command(
 
     from choreo.dataset import prepare
     from choreo.errors import OutputExistsError
+    from choreo.logs import quiet_libraries
     from choreo.robot import load_robot
 
+    quiet_libraries()
     if out.exists() and not force:
         raise OutputExistsError(f"{out} already exists; pass --force to replace it")
     bot = load_robot(robot)

@@ -62,12 +62,14 @@ def train_command(
     json_out: bool = typer.Option(False, "--json", help="Print the training summary as JSON."),
 ) -> None:
     """Train the generator G and discriminator D for a robot (pre-training, then adversarial training)."""
+    from choreo.logs import quiet_libraries
     from choreo.paths import user_checkpoints_dir
     from choreo.robot import load_robot
     from choreo.training.checkpoint import STATE_FILE, load_training_state
     from choreo.training.data import load_many
     from choreo.training.trainer import TrainConfig, Trainer
 
+    quiet_libraries()
     bot = load_robot(robot)
     folder = out if out is not None else user_checkpoints_dir() / bot.name
     state_file = folder / STATE_FILE
@@ -141,11 +143,13 @@ def evaluate_command(
     from rich.console import Console
     from rich.table import Table
 
+    from choreo.logs import quiet_libraries
     from choreo.robot import load_robot
     from choreo.training.checkpoint import default_checkpoint, load_model
     from choreo.training.data import load_many
     from choreo.training.evaluate import METHODS, evaluate
 
+    quiet_libraries()
     bot = load_robot(robot)
     model = load_model(checkpoint if checkpoint is not None else default_checkpoint(bot.name), bot)
     dances = load_many(list(data), bot)

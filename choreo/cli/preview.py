@@ -6,9 +6,9 @@ import re
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from choreo.cli.app import app, console, emit_json
+from choreo.cli.progress import StageBar
 from choreo.errors import ChoreoError
 from choreo.fileio import check_output_path
 from choreo.preview.camera import CAMERAS
@@ -23,28 +23,28 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(match.group(1)), int(match.group(2))
 
 
-class FrameBar:
-    """A rich progress bar on stderr, shown from the first rendered frame on (and only on a terminal)."""
+#: What the user reads during each stage of a video preview.
+STAGE_LABELS = {"prepare": "simulating the dance", "render": "rendering frames", "encode": "encoding the video"}
 
-    def __init__(self) -> None:
-        self._progress: Progress | None = None
-        self._task = None
+
+class VideoStages:
+    """The frame callback of :func:`choreo.preview.render_video` as three stages of a :class:`StageBar`:
+    ``prepare`` until the first frame (simulation, beats), ``render`` (frames), ``encode`` after the
+    last frame until the MP4 is complete (call :meth:`done`)."""
+
+    def __init__(self, bar: StageBar) -> None:
+        self._bar = bar
+        self._bar("prepare", 0, 1)
 
     def __call__(self, done: int, total: int) -> None:
-        if self._progress is None:
-            if not console.is_terminal:
-                return
-            self._progress = Progress(TextColumn("[bold]rendering"), BarColumn(), MofNCompleteColumn(),
-                                      TextColumn("frames"), TimeElapsedColumn(), TimeRemainingColumn(),
-                                      console=console, transient=True)
-            self._progress.start()
-            self._task = self._progress.add_task("render", total=total)
-        self._progress.update(self._task, completed=done, total=total)
+        if done == 1:
+            self._bar("prepare", 1, 1)
+        self._bar("render", done, total)
+        if done >= total:
+            self._bar("encode", 0, 1)
 
-    def close(self) -> None:
-        if self._progress is not None:
-            self._progress.stop()
-            self._progress = None
+    def done(self) -> None:
+        self._bar("encode", 1, 1)
 
 
 @app.command("preview")
@@ -53,7 +53,9 @@ def preview_command(
         None, help="Dance file (.npz or any format choreo exports); omit it to see the robot turn in its stand pose."),
     robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
     output: Path | None = typer.Option(None, "--output", "-o", help="MP4 to write."),
-    audio: Path | None = typer.Option(None, "--audio", help="Song to mux in (default: the one the dance file names)."),
+    audio: Path | None = typer.Option(
+        None, "--audio", "--song",
+        help="Song to mux in (default: the one the dance file names, looked for beside the dance file)."),
     size: str = typer.Option("1280x720", "--size", help="Frame size WIDTHxHEIGHT (even numbers)."),
     fps: float = typer.Option(30.0, "--fps", help="Video frames per second."),
     camera: str = typer.Option("track", "--camera", help=f"Camera: {', '.join(CAMERAS)}."),
@@ -68,9 +70,12 @@ def preview_command(
     json_out: bool = typer.Option(False, "--json", help="Print what was written as JSON."),
 ) -> None:
     """Render a dance off-screen: by default the simulated robot (a fall shows as a fall), with the song."""
-    from choreo.export import read_dance
+    from choreo.logs import quiet_libraries
     from choreo.preview import PreviewOptions, render_still, render_video
     from choreo.robot import load_robot
+    from choreo.simulation import read_dance_for
+
+    quiet_libraries()
 
     if (output is None) == (png is None):
         raise ChoreoError("give either -o OUT.mp4 (a video) or --png FILE (one frame)")
@@ -82,17 +87,16 @@ def preview_command(
     options.check()
     check_output_path(png if png is not None else output, force)  # fail before any work is done
     bot = load_robot(robot)
-    traj = read_dance(dance, bot) if dance is not None else None
+    traj, notes = read_dance_for(bot, dance) if dance is not None else (None, [])
     if png is not None:
         result = render_still(bot, traj, png, at_s=at, options=options, force=force)
     else:
-        bar = FrameBar()
-        try:
-            result = render_video(bot, traj, output, options=options, force=force, progress=bar)
-        finally:
-            bar.close()
-    for warning in result.warnings:
-        console.print(f"[yellow]warning:[/yellow] {warning}")
+        with StageBar(console, STAGE_LABELS, quiet=json_out) as bar:
+            stages = VideoStages(bar)
+            result = render_video(bot, traj, output, options=options, force=force, progress=stages)
+            stages.done()
+    for warning in [*notes, *result.warnings]:
+        console.print(f"[yellow]warning:[/yellow] {warning}", soft_wrap=True)
     if json_out:
         emit_json(result.to_dict())
         return

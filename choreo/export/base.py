@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +27,10 @@ from choreo.trajectory import Trajectory
 #: Standard metadata keys written into every file (where the format has room for them).
 _MAX_ARRAY_ITEMS = 64
 STANDARD_KEYS = ("completion_ratio", "verified", "repaired", "seed", "choreo_version", "robot",
-                 "song_sha256", "song_path")
+                 "song_sha256", "song_file")
+#: Metadata keys that may name a dance's song, newest first (older files held the song's absolute
+#: path in ``song_path``; retargeted dances name theirs in ``audio_path``).
+SONG_KEYS = ("song_file", "song_path", "audio_path", "song")
 
 
 @dataclass(frozen=True)
@@ -104,24 +109,125 @@ def safe_input(robot: Robot, trajectory: Trajectory) -> Trajectory:
 
 # --- metadata -----------------------------------------------------------------------------------
 def file_metadata(robot: Robot, plan: ExportPlan, metadata: dict[str, Any] | None) -> dict[str, Any]:
-    """The metadata stored in the file: the dance's own, then ``metadata``, then choreo's fields."""
+    """The metadata stored in the file: the dance's own, then ``metadata``, then choreo's fields.
+
+    No absolute path of this machine goes into a file: a ``song_path`` given in ``metadata`` is
+    stored as ``song_file`` (its file name) and ``song_sha256`` (hashed here if not given), and
+    any other absolute path is cut to its file name (:func:`portable`).
+    """
+    given = {**plan.dense.metadata, **(metadata or {})}
+    song = given.pop("song_path", None)
     meta: dict[str, Any] = {}
-    for key, value in {**plan.dense.metadata, **(metadata or {})}.items():
+    for key, value in given.items():
         if isinstance(value, np.ndarray) and value.size > _MAX_ARRAY_ITEMS:
             continue  # per-frame data (features, labels) does not belong in a robot file
-        meta[str(key)] = to_jsonable(value)
+        meta[str(key)] = portable(to_jsonable(value))
+    if song:
+        song = _expand(str(song))
+        if not meta.get("song_sha256") and song.is_file():
+            meta["song_sha256"] = sha256_file(song)
+        meta.setdefault("song_file", song.name)
     meta["choreo_version"] = choreo.__version__
     meta["robot"] = robot.name
     meta["format"] = plan.format
     meta["tolerance_deg"] = round(float(np.degrees(plan.tolerance_rad)), 6)
     meta["fit_error_deg"] = round(float(np.degrees(plan.fit_error_rad)), 6)
     meta["keys"] = plan.key_count
-    song = meta.get("song_path")
-    if song and not meta.get("song_sha256") and Path(str(song)).is_file():
-        meta["song_sha256"] = sha256_file(Path(str(song)))
     for key in STANDARD_KEYS:
         meta.setdefault(key, None)
     return meta
+
+
+def portable(value: Any) -> Any:
+    """JSON ``value`` with every string that is an absolute path (``/...``, ``~/...``, ``C:\\...``,
+    ``file://...``) cut to its last component, in nested lists and dicts too."""
+    if isinstance(value, dict):
+        return {k: portable(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [portable(v) for v in value]
+    if isinstance(value, str) and _ABSOLUTE.match(value):
+        return _last_component(value)
+    return value
+
+
+_ABSOLUTE = re.compile(r"^(?:file://|~|/|\\\\|[A-Za-z]:[\\/])")
+
+
+def _last_component(path: str) -> str:
+    """``"/a/b/song.mp3"`` or ``"C:\\a\\song.mp3"`` -> ``"song.mp3"``."""
+    return re.split(r"[\\/]+", path.strip().rstrip("/\\"))[-1]
+
+
+def _expand(path: str) -> Path:
+    return Path(os.path.expanduser(path))  # unlike Path.expanduser, never raises for an unknown ~user
+
+
+def song_name(metadata: dict[str, Any]) -> str | None:
+    """The file name of the song a dance's ``metadata`` names (any of :data:`SONG_KEYS`), or None."""
+    for key in SONG_KEYS:
+        value = metadata.get(key)
+        if isinstance(value, str) and value.strip():
+            return _last_component(value) or None
+    return None
+
+
+def find_song(metadata: dict[str, Any], dance_path: Path | str | None = None) -> tuple[Path | None, str | None]:
+    """The song of a dance: ``(path, None)``, or ``(None, why not)`` when it names one not found here.
+
+    Looked for, in order: the path an older file recorded (``song_path``, absolute), then the song's
+    file name beside ``dance_path`` (default: the ``source_path`` the readers record). A file whose
+    SHA-256 differs from the recorded ``song_sha256`` is not the song. ``(None, None)``: no song named.
+    """
+    name = song_name(metadata)
+    if name is None:
+        return None, None
+    dance_path = dance_path or metadata.get("source_path")
+    candidates = []
+    for key in SONG_KEYS[1:]:
+        value = metadata.get(key)
+        if isinstance(value, str) and _expand(value).is_absolute():
+            candidates.append(_expand(value))
+    if dance_path:
+        candidates.append(Path(dance_path).parent / name)
+    expected = metadata.get("song_sha256")
+    for path in candidates:
+        if path.is_file():
+            if expected and sha256_file(path) != expected:
+                return None, f"{path} is not the dance's song {name} (other content: its SHA-256 differs)"
+            return path, None
+    where = f" beside {dance_path}" if dance_path else ""
+    return None, f"the dance's song {name} was not found{where}"
+
+
+_PEEK_BYTES = 1 << 20
+_JSON_ROBOT = re.compile(r'"robot"\s*:\s*"([^"\\]{1,200})"')
+_COMMENT_JSON = re.compile(r"^# choreo (\{.*\})$|<!-- choreo (\{.*?\}) -->", re.MULTILINE)
+
+
+def named_robot(path: Path) -> str | None:
+    """The robot a dance file's choreo metadata names (for OP2 its ``.bin.json`` sidecar), or None.
+
+    A cheap look at the first MiB, for messages only: it never raises and never loads a robot.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    target = Path(str(path) + ".json") if suffix == ".bin" else path
+    if not target.is_file():  # a FIFO would block the open (and a folder cannot be read)
+        return None
+    try:
+        with open(target, "rb") as fh:
+            head = fh.read(_PEEK_BYTES).decode("utf-8", errors="replace")
+        if suffix == ".bin":  # the sidecar: {"choreo": {... "robot": ...}, ...}
+            name = json.loads(head).get("choreo", {}).get("robot")
+        elif suffix == ".json":  # a NAOqi file names its robot before the rest
+            match = _JSON_ROBOT.search(head)
+            name = match.group(1) if match else None
+        else:
+            match = _COMMENT_JSON.search(head)
+            name = json.loads(match.group(1) or match.group(2)).get("robot") if match else None
+    except (OSError, ValueError, AttributeError, RecursionError):
+        return None
+    return name if isinstance(name, str) and name else None
 
 
 def to_jsonable(value: Any) -> Any:
@@ -182,6 +288,7 @@ def select_joints(robot: Robot, names: list[str], what: str) -> tuple[dict[str, 
     missing = [n for n in robot.joint_names if n not in index]
     ignored = [n for n in names if n not in index and n not in coupled]
     if not index:
-        raise TrajectoryError(f"{what} names none of robot {robot.name}'s joints; "
+        shown = ", ".join(names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
+        raise TrajectoryError(f"{what} names none of robot {robot.name}'s joints (it names {shown or 'none'}); "
                               f"pass the robot it was made for (--robot)")
     return index, missing, ignored
