@@ -16,14 +16,13 @@ imported lazily: ``pip install "choreo[play]"``), then
 4. ends in StandInit and ``rest()`` (also on Ctrl-C or a failed call).
 
 ``dry_run`` connects and runs every check of step 1, and reports the plan, without moving.
-:class:`NaoPlayer` does the work on a session the caller owns; :func:`play_dance` opens and closes
-one from a URL.
+:class:`NaoPlayer` does the work on a session the caller owns; :func:`play_dance` given a URL does
+it in a player process (:mod:`choreo.play_worker`), so that libqi cannot abort the caller.
 """
 
 from __future__ import annotations
 
 import functools
-import json
 import threading
 import time
 from dataclasses import asdict, dataclass, field
@@ -33,10 +32,13 @@ from typing import Any, Callable
 import numpy as np
 
 from choreo.errors import ChoreoError, PlaybackError, TrajectoryError
+from choreo.export.base import song_name
 from choreo.export.keyframes import Keyframes, keyframes_to_trajectory
 from choreo.export.naoqi import read_naoqi_keyframes
+from choreo.inputs import read_json
 from choreo.robot.model import Robot
 from choreo.robot.registry import load_robot
+from choreo.trajectory import MAX_DANCE_FILE_BYTES
 
 DEFAULT_PORT = 9559
 #: Posture before and after the dance, and the speed fraction to reach it (robot-formats.md 1.5).
@@ -103,15 +105,12 @@ def load_naoqi_dance(path: Path) -> NaoqiDance:
         raise TrajectoryError(f"{path} does not exist; give a NAOqi .json exported by choreo")
     if path.suffix.lower() != ".json":
         raise TrajectoryError(f"{path}: choreo play takes a NAOqi .json; export the dance in the naoqi format first")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TrajectoryError(f"{path} is not a JSON file: {exc}") from None
-    if not isinstance(doc, dict):
-        raise TrajectoryError(f"{path} is not a NAOqi dance (no angleInterpolationBezier block)")
-    robot = load_robot(str(doc.get("robot") or "nao"))
+    doc = read_json(path, "a dance file", TrajectoryError, MAX_DANCE_FILE_BYTES)  # size and nesting bounded
+    if not isinstance(doc, dict) or not {"angleInterpolationBezier", "angleInterpolation"} & set(doc):
+        raise TrajectoryError(f"{path} is not a NAOqi dance (no angleInterpolationBezier or angleInterpolation "
+                              "block); export the dance in the naoqi format")
+    robot = _dance_robot(path, doc)
     bezier = "angleInterpolationBezier" in doc
-    keys, meta = read_naoqi_keyframes(path, robot, "bezier" if bezier else "linear")
     try:
         if bezier:
             block = doc["angleInterpolationBezier"]
@@ -128,6 +127,11 @@ def load_naoqi_dance(path: Path) -> NaoqiDance:
             raise ValueError("names and key lists differ in length")
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise TrajectoryError(f"{path}: malformed ALMotion lists ({exc}); it was not written by choreo") from None
+    if not set(map(str, names)) & set(robot.joint_names):
+        shown = ", ".join(map(str, names[:4])) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
+        raise TrajectoryError(f"{path} moves none of robot {robot.name}'s joints (it names {shown or 'none'}); "
+                              "choreo play takes a NAOqi .json that choreo exported for a NAO")
+    keys, meta = read_naoqi_keyframes(path, robot, "bezier" if bezier else "linear")
     for name, t, a in zip(names, times_arr, angles_arr):
         if t.size == 0 or t.shape != a.shape or not (np.all(np.isfinite(t)) and np.all(np.isfinite(a))):
             raise TrajectoryError(f"{path}: {name} has no keys, NaN keys or times and angles of different length")
@@ -139,6 +143,15 @@ def load_naoqi_dance(path: Path) -> NaoqiDance:
     return NaoqiDance(path, "angleInterpolationBezier" if bezier else "angleInterpolation", args,
                       tuple(str(n) for n in names), times_arr, angles_arr, start, keys, robot, meta,
                       float(max(t[-1] for t in times_arr)))
+
+
+def _dance_robot(path: Path, doc: dict[str, Any]) -> Robot:
+    """The robot model the file names (``"robot"``, NAO without one), for reading its keys."""
+    name = str(doc.get("robot") or "nao")
+    try:
+        return load_robot(name)
+    except ChoreoError as exc:
+        raise TrajectoryError(f"{path} was made for robot {name!r}, which choreo cannot load: {exc}") from None
 
 
 # --- checks against the live robot ----------------------------------------------------------------
@@ -266,19 +279,29 @@ def robot_url(ip: str, port: int = DEFAULT_PORT) -> str:
 
 
 def connect(url: str, timeout_s: float = CONNECT_TIMEOUT_S):
-    """A connected ``qi.Session`` to ``url``; close it when done."""
+    """A connected ``qi.Session`` to ``url``; close it when done.
+
+    Waits in :data:`_POLL_S` steps, so Ctrl-C gets through. A refused, failed or unanswered connect
+    closes the session (which ends the pending connect; it is not cancelled separately) and raises
+    :class:`PlaybackError`. libqi runs here: :func:`play_dance` calls this in its player process.
+    """
     qi = import_qi()
     session = qi.Session()
-    future = session.connect(url, _async=True)
-    future.wait(int(timeout_s * 1000))
-    if not future.isFinished() or future.hasError():
-        reason = future.error() if future.isFinished() else f"no answer in {timeout_s:g} s"
-        if not future.isFinished():
-            future.cancel()
-        session.close()
-        raise PlaybackError(f"cannot connect to NAOqi at {url}: {reason}; check that the robot is on and "
-                            f"reachable and the --ip/--port (NAOqi listens on {DEFAULT_PORT})")
-    return session
+    try:
+        future = session.connect(url, _async=True)
+        deadline = time.monotonic() + max(float(timeout_s), 0.0)
+        while not future.isFinished() and time.monotonic() < deadline:
+            future.wait(int(_POLL_S * 1000))
+        finished = future.isFinished()  # read once: the connect may finish between two reads
+        if finished and not future.hasError():
+            return session
+        reason = _one_line(future.error()) if finished else f"no answer in {timeout_s:g} s"
+    except BaseException:
+        _quiet(session.close)
+        raise
+    _quiet(session.close)
+    raise PlaybackError(f"cannot connect to NAOqi at {url}: {reason}; check that the robot is on and "
+                        f"reachable and the --ip/--port (NAOqi listens on {DEFAULT_PORT})")
 
 
 # --- results ---------------------------------------------------------------------------------------
@@ -318,6 +341,12 @@ class PlayResult:
             if out[key] is not None:
                 out[key] = round(float(out[key]), 3)
         return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PlayResult:
+        """The result :meth:`to_dict` wrote (how the player process hands it over)."""
+        checks = [Check(c["name"], bool(c["ok"]), c["detail"], tuple(c["problems"])) for c in data["checks"]]
+        return cls(**{**data, "checks": checks})
 
 
 class _Fell(Exception):
@@ -633,19 +662,20 @@ def play_dance(dance: NaoqiDance | Path | str, robot: Any, *, audio: str | None 
                connect_timeout_s: float = CONNECT_TIMEOUT_S, **player_options: Any) -> PlayResult:
     """Play a NAOqi ``.json`` on a NAO; ``robot`` is a connected ``qi.Session`` or a URL (``tcp://IP:9559``).
 
-    The file is read before connecting. A URL's session is closed at the end.
+    The file is read before connecting. With a URL, libqi runs only in a child process
+    (:mod:`choreo.play_worker`): steps and progress are relayed here, Ctrl-C here stops the robot
+    there, and a child that libqi crashes is a :class:`PlaybackError`. A session is used in this
+    process, as given.
     """
     if not isinstance(dance, NaoqiDance):
         dance = load_naoqi_dance(Path(dance))
-    own = isinstance(robot, str)
-    session = connect(robot, connect_timeout_s) if own else robot
-    try:
-        player = NaoPlayer(session, url=robot if own else "", on_step=on_step, on_progress=on_progress,
-                           **player_options)
-        return player.play(dance, audio=audio, dry_run=dry_run)
-    finally:
-        if own:
-            session.close()
+    if isinstance(robot, str):
+        from choreo.play_worker import play_in_worker
+
+        return play_in_worker(dance, robot, audio=audio, dry_run=dry_run, on_step=on_step, on_progress=on_progress,
+                              connect_timeout_s=connect_timeout_s, player_options=player_options)
+    player = NaoPlayer(robot, on_step=on_step, on_progress=on_progress, **player_options)
+    return player.play(dance, audio=audio, dry_run=dry_run)
 
 
 # --- small helpers ------------------------------------------------------------------------------------
@@ -682,10 +712,9 @@ def _quiet(action: Callable[[], Any]) -> None:
 
 
 def _song_warnings(dance: NaoqiDance, audio: str | None) -> list[str]:
-    song = dance.metadata.get("song_path")
-    if not song:
+    name = song_name(dance.metadata)
+    if not name:
         return []
-    name = Path(str(song)).name
     if audio is None:
         return [f"the dance was made for {name}; pass --audio with its path on the robot to play it"]
     if Path(audio).name != name:

@@ -1,17 +1,22 @@
 """``choreo play`` against stand-in NAOqi services in a real qi session on loopback.
 
-No mock of qi: the test process runs a standalone qi session (its own service directory on
-127.0.0.1) that serves plain Python stand-ins for ALMotion, ALRobotPosture, ALAutonomousLife,
-ALAudioPlayer and ALMemory. They record every call in one log and answer with the real NAO's
-body names and limits (robots/nao/robot.toml). choreo connects to it over TCP as it would to a
-robot. The dance is a real NAOqi .json written by choreo's exporter.
+No mock of qi: a child process (tests/naoqi_standin.py) runs a standalone qi session (its own
+service directory on 127.0.0.1) that serves plain Python stand-ins for ALMotion, ALRobotPosture,
+ALAutonomousLife, ALAudioPlayer and ALMemory. They record every call in one log and answer with
+the real NAO's body names and limits (robots/nao/robot.toml). choreo connects to it over TCP as it
+would to a robot, from its own player process (choreo.play_worker), so libqi never runs in the
+test process. The dance is a real NAOqi .json written by choreo's exporter.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -19,19 +24,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-qi = pytest.importorskip("qi")
+pytest.importorskip("qi")  # the stand-in and the player process need it; this process never opens a session
 
 from choreo.cli.main import main  # noqa: E402
 from choreo.errors import PlaybackError  # noqa: E402
 from choreo.export.naoqi import write_naoqi  # noqa: E402
-from choreo.play import JointLimit, check_dance, load_naoqi_dance, play_dance  # noqa: E402
+from choreo.play import OVERRUN_S, JointLimit, check_dance, load_naoqi_dance, play_dance  # noqa: E402
 from choreo.robot import load_robot  # noqa: E402
 from choreo.safety import make_safe  # noqa: E402
 from choreo.trajectory import Trajectory  # noqa: E402
 
 from conftest import run_cli  # noqa: E402
-
-qi.logging.setLevel(qi.logging.ERROR)
+from naoqi_standin import CallLog, StandInNao  # noqa: E402
 
 #: NAOqi's "Body" order on NAO V6 (26 names, hands included).
 BODY_NAMES = ["HeadYaw", "HeadPitch", "LShoulderPitch", "LShoulderRoll", "LElbowYaw", "LElbowRoll", "LWristYaw",
@@ -65,198 +69,20 @@ def stand_init() -> dict[str, float]:
     return pose
 
 
-# --- stand-in NAOqi services -----------------------------------------------------------------------
-class CallLog:
-    def __init__(self) -> None:
-        self.calls: list[tuple[str, tuple]] = []
-        self._lock = threading.Lock()
-
-    def __call__(self, name: str, *args) -> None:
-        with self._lock:
-            self.calls.append((name, args))
-
-    def names(self) -> list[str]:
-        return [c[0] for c in self.calls]
-
-    def index(self, name: str, *args, start: int = 0) -> int:
-        for i, (n, a) in enumerate(self.calls[start:], start):
-            if n == name and a[:len(args)] == args:
-                return i
-        raise AssertionError(f"{name}{args} not called after #{start}: {self.names()}")
-
-    def moved(self) -> list[str]:
-        return [n for n in self.names() if n in MOTION_CALLS]
-
-
-class Subscriber:
-    def __init__(self) -> None:
-        self.signal = qi.Signal()
-
-
-@qi.multiThreaded()
-class Memory:
-    def __init__(self, log: CallLog) -> None:
-        self.log, self.subscribers = log, {}
-
-    def subscriber(self, key):
-        self.log("ALMemory.subscriber", key)
-        sub = Subscriber()
-        self.subscribers.setdefault(key, []).append(sub)
-        return sub
-
-    def raise_event(self, key: str, value) -> None:
-        for sub in self.subscribers.get(key, []):
-            sub.signal(value)
-
-
-@qi.multiThreaded()
-class Motion:
-    """ALMotion: keeps the commanded angles; the dance call lasts its duration or until killAll."""
-
-    def __init__(self, log: CallLog, memory: Memory, body_names: list[str], limits: dict[str, list[float]]) -> None:
-        self.log, self.memory, self.body_names, self.limits = log, memory, body_names, limits
-        self.angles = {n: 0.0 for n in BODY_NAMES}
-        self.awake = False
-        self.killed = threading.Event()
-        self.fall_after_s: float | None = None
-        self.fail_dance: str | None = None
-
-    def getBodyNames(self, name):
-        self.log("ALMotion.getBodyNames", name)
-        return list(self.body_names)
-
-    def getLimits(self, name):
-        self.log("ALMotion.getLimits", name)
-        if name not in self.limits:
-            raise RuntimeError(f"ALMotion.getLimits: unknown joint {name}")
-        return [list(self.limits[name])]
-
-    def robotIsWakeUp(self):
-        return self.awake
-
-    def getFallManagerEnabled(self):
-        return True
-
-    def wakeUp(self):
-        self.log("ALMotion.wakeUp")
-        self.awake = True
-
-    def rest(self):
-        self.log("ALMotion.rest")
-        self.awake = False
-
-    def setBreathEnabled(self, chain, enabled):
-        self.log("ALMotion.setBreathEnabled", chain, enabled)
-
-    def getAngles(self, names, use_sensors):
-        return [self.angles[n] for n in names]
-
-    def angleInterpolationWithSpeed(self, names, targets, fraction):
-        self.log("ALMotion.angleInterpolationWithSpeed", names, targets, fraction)
-        self.angles.update(zip(names, targets))
-
-    def angleInterpolationBezier(self, names, times, points):
-        self.log("ALMotion.angleInterpolationBezier", names, times, points)
-        if self.fail_dance:
-            raise RuntimeError(self.fail_dance)
-        duration = max(t[-1] for t in times)
-        if self.fall_after_s is not None:
-            time.sleep(self.fall_after_s)
-            self.memory.raise_event("robotHasFallen", 1)
-            self.killed.wait(10.0)  # the fall manager and killAll end the task
-            return
-        if not self.killed.wait(duration):
-            self.angles.update({n: row[-1][0] for n, row in zip(names, points)})
-
-    def killAll(self):
-        self.log("ALMotion.killAll")
-        self.killed.set()
-
-
-@qi.multiThreaded()
-class Posture:
-    def __init__(self, log: CallLog, motion: Motion, stand: dict[str, float]) -> None:
-        self.log, self.motion, self.stand = log, motion, stand
-
-    def goToPosture(self, name, speed):
-        self.log("ALRobotPosture.goToPosture", name, speed)
-        self.motion.angles.update(self.stand)
-        return True
-
-    def getPostureFamily(self):
-        return "Crouching"
-
-
-class Life:
-    def __init__(self, log: CallLog) -> None:
-        self.log, self.state = log, "solitary"
-
-    def getState(self):
-        return self.state
-
-    def setState(self, state):
-        self.log("ALAutonomousLife.setState", state)
-        self.state = state
-
-
-@qi.multiThreaded()
-class AudioPlayer:
-    def __init__(self, log: CallLog, files: set[str]) -> None:
-        self.log, self.files, self.loaded = log, files, {}
-        self.stopped = threading.Event()
-
-    def loadFile(self, path):
-        self.log("ALAudioPlayer.loadFile", path)
-        if path not in self.files:
-            raise RuntimeError(f"ALAudioPlayer::loadFile: file not found: {path}")
-        self.loaded[len(self.loaded) + 1] = path
-        return len(self.loaded)
-
-    def play(self, file_id):
-        self.log("ALAudioPlayer.play", file_id)
-        self.stopped.wait(2.0)
-
-    def stopAll(self):
-        self.log("ALAudioPlayer.stopAll")
-        self.stopped.set()
-
-    def unloadFile(self, file_id):
-        self.log("ALAudioPlayer.unloadFile", file_id)
-        self.loaded.pop(file_id, None)
-
-
-class StandInNao:
-    """A qi service directory on loopback serving the stand-ins; ``url`` to connect to."""
-
-    SONG = "/home/nao/song.wav"
-
-    def __init__(self, body_names: list[str] | None = None, limits: dict[str, list[float]] | None = None,
-                 stand: dict[str, float] | None = None) -> None:
-        self.log = CallLog()
-        self.memory = Memory(self.log)
-        self.motion = Motion(self.log, self.memory, body_names or BODY_NAMES, limits or nao_limits())
-        self.posture = Posture(self.log, self.motion, stand or stand_init())
-        self.life = Life(self.log)
-        self.audio = AudioPlayer(self.log, {self.SONG})
-        self.session = qi.Session()
-        self.session.listenStandalone("tcp://127.0.0.1:0")
-        for name, obj in (("ALMemory", self.memory), ("ALMotion", self.motion), ("ALRobotPosture", self.posture),
-                          ("ALAutonomousLife", self.life), ("ALAudioPlayer", self.audio)):
-            self.session.registerService(name, obj)
-        self.url = self.session.endpoints()[0]
-
-    def close(self) -> None:
-        self.motion.killed.set()
-        self.audio.stopped.set()
-        self.session.close()
+# --- the stand-in NAO (its own process: tests/naoqi_standin.py) ---------------------------------------
+def moved(log: CallLog) -> list[str]:
+    """The calls that move the robot or play the song, in order."""
+    return [n for n in log.names() if n in MOTION_CALLS]
 
 
 @pytest.fixture
 def nao():
+    """``nao(body_names=, limits=, stand=, fall_after_s=, fail_dance=, hold_dance_s=)``: a stand-in NAO."""
     made: list[StandInNao] = []
 
-    def make(**kwargs) -> StandInNao:
-        made.append(StandInNao(**kwargs))
+    def make(body_names: list[str] | None = None, limits: dict[str, list[float]] | None = None,
+             stand: dict[str, float] | None = None, **settings) -> StandInNao:
+        made.append(StandInNao(body_names or BODY_NAMES, limits or nao_limits(), stand or stand_init(), **settings))
         return made[-1]
 
     yield make
@@ -280,6 +106,54 @@ def dance_file(tmp_path_factory) -> Path:
 
 def bezier_block(path: Path) -> dict:
     return json.loads(path.read_text())["angleInterpolationBezier"]
+
+
+def _host_port(robot: StandInNao) -> tuple[str, str]:
+    host, port = robot.url.removeprefix("tcp://").rsplit(":", 1)
+    return host, port
+
+
+def _player_processes() -> list[int]:
+    """Pids of this process's children running choreo's player process (Linux /proc; none without it)."""
+    found = []
+    for entry in Path("/proc").iterdir() if Path("/proc/self/stat").is_file() else ():
+        if not entry.name.isdigit():
+            continue
+        try:
+            parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            command = (entry / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if parent == os.getpid() and b"choreo.play_worker" in command:
+            found.append(int(entry.name))
+    return found
+
+
+def _when_called(robot: StandInNao, name: str, action, timeout_s: float = 60.0) -> threading.Thread:
+    """A thread that runs ``action()`` once the stand-in has logged the call ``name``."""
+
+    def watch() -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if name in robot.log.names():
+                action()
+                return
+            time.sleep(0.02)
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    return thread
+
+
+def _options_in(message: str) -> set[str]:
+    """The ``--options`` a message names."""
+    return set(re.findall(r"--[a-z][a-z-]*", message))
+
+
+def _play_options(capsys) -> set[str]:
+    """The options ``choreo play --help`` lists."""
+    assert main(["play", "--help"]) == 0
+    return _options_in(capsys.readouterr().out)
 
 
 # --- tests ----------------------------------------------------------------------------------------------
@@ -310,12 +184,12 @@ def test_plays_in_the_safe_order_with_the_files_keys(nao, dance_file):
     assert {c.name for c in result.checks} >= {"joints", "angles", "speeds", "audio"}
     assert all(c.ok for c in result.checks)
     assert result.duration_s >= result.planned_s - 0.05  # the stand-in plays the whole dance
-    assert robot.motion.awake is False and any("rest" in s for s in steps)
+    assert robot.state()["awake"] is False and any("rest" in s for s in steps)
     assert {"ALMemory.subscriber"} <= set(log.names())
 
 
 @pytest.mark.parametrize("case", ["missing_joint", "angle_limit", "speed_limit", "audio_missing"])
-def test_a_robot_that_cannot_play_it_refuses_before_moving(nao, dance_file, case):
+def test_a_robot_that_cannot_play_it_refuses_before_moving(nao, dance_file, capsys, case):
     limits = nao_limits()
     body = list(BODY_NAMES)
     keys = load_naoqi_dance(dance_file)
@@ -337,14 +211,14 @@ def test_a_robot_that_cannot_play_it_refuses_before_moving(nao, dance_file, case
     with pytest.raises(PlaybackError, match=expected) as info:
         play_dance(dance_file, robot.url, audio=audio)
     assert "nothing moved" in str(info.value)
-    assert robot.log.moved() == []
+    assert moved(robot.log) == []
     if case == "speed_limit":
         assert "rad/s" in str(info.value)
+    assert _options_in(str(info.value)) <= _play_options(capsys)  # audio_missing: "--audio is a path ..."
 
 
 def test_a_fall_stops_the_dance_and_rests_the_robot(nao, dance_file):
-    robot = nao()
-    robot.motion.fall_after_s = 0.1
+    robot = nao(fall_after_s=0.1)
     result = play_dance(dance_file, robot.url, audio=StandInNao.SONG)
     assert result.fell and not result.played
     assert result.fall_event == "robotHasFallen"
@@ -359,8 +233,7 @@ def test_a_fall_stops_the_dance_and_rests_the_robot(nao, dance_file):
 
 
 def test_a_fall_through_the_cli_exits_3_with_a_json_result(nao, dance_file, capsys):
-    robot = nao()
-    robot.motion.fall_after_s = 0.1
+    robot = nao(fall_after_s=0.1)
     host, port = robot.url.removeprefix("tcp://").rsplit(":", 1)
     code = main(["play", str(dance_file), "--ip", host, "--port", port, "--json"])
     out = json.loads(capsys.readouterr().out)
@@ -381,7 +254,7 @@ def test_dry_run_checks_everything_and_moves_nothing(nao, dance_file, capsys):
     assert {c["name"] for c in out["checks"]} >= {"joints", "angles", "speeds", "audio"}
     assert any("angleInterpolationBezier" in step for step in out["plan"])
     assert out["robot_state"]["autonomous_life"] == "solitary"
-    assert robot.log.moved() == []
+    assert moved(robot.log) == []
     assert "ALMotion.getLimits" in robot.log.names()
     robot.log.index("ALAudioPlayer.unloadFile", 1)  # the dry run leaves nothing loaded
     assert "nothing moved" in captured.err
@@ -419,8 +292,7 @@ def test_ctrl_c_stops_motion_then_standinit_and_rest(nao, dance_file):
 
 
 def test_a_failed_dance_call_still_ends_in_standinit_and_rest(nao, dance_file):
-    robot = nao()
-    robot.motion.fail_dance = "ALMotion::angleInterpolationBezier: invalid time list"
+    robot = nao(fail_dance="ALMotion::angleInterpolationBezier: invalid time list")
     with pytest.raises(PlaybackError, match="invalid time list"):
         play_dance(dance_file, robot.url)
     log = robot.log
@@ -467,3 +339,103 @@ def test_a_file_that_is_not_a_naoqi_dance_is_refused_before_connecting(tmp_path,
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("error:") and "not a NAOqi dance" in err
     assert "connect" not in err
+
+
+# --- libqi cannot take the test process (or the CLI) down -------------------------------------------------
+@pytest.mark.parametrize("endpoint", ["closed port", "silent listener"])
+def test_a_connect_that_fails_or_gets_no_answer_is_a_playback_error(dance_file, capsys, endpoint):
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))  # bound, not listening: refused
+        if endpoint == "silent listener":
+            listener.listen(8)  # the kernel accepts the TCP connection; nothing ever speaks qi
+        url = f"tcp://127.0.0.1:{listener.getsockname()[1]}"
+        with pytest.raises(PlaybackError) as info:
+            play_dance(dance_file, url, connect_timeout_s=0.5)
+    message = str(info.value)
+    assert message.startswith(f"cannot connect to NAOqi at {url}: ")
+    assert ("Connection refused" if endpoint == "closed port" else "no answer in 0.5 s") in message
+    assert _options_in(message) == {"--ip", "--port"} <= _play_options(capsys)
+    assert _player_processes() == []
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="finds the player process in /proc")
+def test_a_player_process_that_libqi_aborts_is_a_clean_error(nao, dance_file, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # where a core dump of the aborted process would land
+    robot = nao(hold_dance_s=30.0)
+    host, port = _host_port(robot)
+    aborted: list[int] = []
+
+    def abort_player() -> None:
+        aborted.extend(_player_processes())
+        for pid in aborted:
+            os.kill(pid, signal.SIGABRT)  # what libqi's std::terminate does
+
+    watcher = _when_called(robot, "ALMotion.angleInterpolationBezier", abort_player)
+    code = main(["play", str(dance_file), "--ip", host, "--port", port])
+    watcher.join()
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert len(aborted) == 1 and code == 2 and len(lines) == 1 and "Traceback" not in err
+    assert "libqi crashed the player process (SIGABRT) after 'ALMotion.angleInterpolationBezier" in lines[0]
+    assert "nothing more was sent" in lines[0] and "rest it" in lines[0]
+    log = robot.log
+    assert log.names()[log.index("ALMotion.angleInterpolationBezier") + 1:] == []  # indeed nothing more
+    assert _player_processes() == []
+
+
+@pytest.mark.parametrize("stop", ["SIGINT", "SIGTERM, SIGINT ignored"])
+def test_ctrl_c_or_sigterm_on_the_command_stops_the_robot(nao, dance_file, stop):
+    """A real signal to ``choreo play`` mid-dance; with SIGINT ignored (``&`` in a script, nohup) the
+    player process still takes the SIGINT its parent forwards."""
+    robot = nao(hold_dance_s=30.0)
+    host, port = _host_port(robot)
+    handler = "signal.default_int_handler" if stop == "SIGINT" else "signal.SIG_IGN"
+    command = (f"import signal, sys; signal.signal(signal.SIGINT, {handler}); "
+               "from choreo.cli.main import main; sys.exit(main())")
+    proc = subprocess.Popen([sys.executable, "-c", command, "play", str(dance_file), "--ip", host, "--port", port],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    signum = signal.SIGINT if stop == "SIGINT" else signal.SIGTERM
+    sent: list[float] = []
+    _when_called(robot, "ALMotion.angleInterpolationBezier",
+                 lambda: (sent.append(time.monotonic()), proc.send_signal(signum))).join()
+    _, err = proc.communicate(timeout=120)
+    # stopped by the signal, not OVERRUN_S after the dance's end (the stand-in holds the dance 30 s)
+    assert time.monotonic() - sent[0] < OVERRUN_S
+    expected = (130, "error: interrupted") if stop == "SIGINT" else (143, "error: terminated (SIGTERM)")
+    assert (proc.returncode, expected[1] in err, "Traceback" in err) == (expected[0], True, False), err
+    log = robot.log
+    kill = log.index("ALMotion.killAll", start=log.index("ALMotion.angleInterpolationBezier"))
+    stand = log.index("ALRobotPosture.goToPosture", "StandInit", start=kill)
+    log.index("ALMotion.rest", start=stand)
+
+
+# --- messages -----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("case", ["foreign_joints", "bad_port", "empty_ip", "bad_timeout"])
+def test_play_errors_name_only_options_play_has(dance_file, tmp_path, capsys, case):
+    """The errors found before connecting (the robot's own refusals: in the tests above)."""
+    options = _play_options(capsys)
+    assert {"--ip", "--port", "--audio", "--dry-run", "--timeout", "--json"} <= options
+    args = [str(dance_file), "--ip", "127.0.0.1", "--port", str(_free_port())]
+    if case == "foreign_joints":
+        foreign = tmp_path / "other.json"
+        foreign.write_text(json.dumps({"angleInterpolationBezier": {
+            "names": ["Wheel"], "times": [[1.0]], "controlPoints": [[[0.0, [3, -0.3, 0.0], [3, 0.3, 0.0]]]]}}))
+        args[0], expected = str(foreign), "moves none of robot nao's joints (it names Wheel)"
+    elif case == "bad_port":
+        args[4], expected = "70000", "--port 70000 is not a TCP port"
+    elif case == "empty_ip":
+        args[2], expected = " ", "--ip is empty"
+    else:
+        args, expected = args + ["--timeout", "0"], "--timeout 0 is not a number of seconds above 0"
+    code = main(["play", *args])
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+    assert code == 2 and len(lines) == 1 and expected in lines[0]
+    assert _options_in(lines[0]) <= options, lines[0]
+    assert _player_processes() == []  # refused before any player process started
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads thread names in /proc")
+def test_libqi_never_ran_in_the_test_process():
+    """The tests above played, fell, aborted and were interrupted: all libqi work was in child processes."""
+    names = [(task / "comm").read_text().strip() for task in Path("/proc/self/task").iterdir()]
+    assert "MainEventLoop" not in names  # libqi's event loop threads start with a process's first qi.Session

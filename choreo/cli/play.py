@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from choreo.cli.app import app, console, emit_json
-from choreo.errors import RobotFellError
-from choreo.play import CONNECT_TIMEOUT_S, DEFAULT_PORT, PlayResult, import_qi, load_naoqi_dance, play_dance, quiet_qi_logs, robot_url
+from choreo.errors import PlaybackError, RobotFellError
+from choreo.play import CONNECT_TIMEOUT_S, DEFAULT_PORT, PlayResult, import_qi, load_naoqi_dance, play_dance, robot_url
+
+#: The longest --timeout (s) taken.
+MAX_CONNECT_TIMEOUT_S = 600.0
+
 
 @app.command("play")
 def play_command(
@@ -22,9 +27,11 @@ def play_command(
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Play a dance on a NAO: checks against the live robot, StandInit, song and motion, rest at the end."""
-    import_qi()
-    quiet_qi_logs()
+    import_qi()  # only the install check: libqi runs in the player process (choreo.play_worker)
     url = robot_url(ip, port)
+    if not (math.isfinite(timeout) and 0 < timeout <= MAX_CONNECT_TIMEOUT_S):
+        raise PlaybackError(f"--timeout {timeout:g} is not a number of seconds above 0 and at most {MAX_CONNECT_TIMEOUT_S:g}; "
+                            f"give e.g. --timeout {CONNECT_TIMEOUT_S:g}")
     parsed = load_naoqi_dance(dance)
     console.print(f"{parsed.path.name}: {len(parsed.names)} joints, {parsed.key_count} keys, "
                   f"{parsed.duration_s:.2f} s; connecting to {url}")
