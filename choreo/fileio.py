@@ -99,10 +99,8 @@ def atomic_path(path: Path, suffix: str | None = None, *, force: bool = False) -
         with deferred_signals():
             _publish(tmp_path, path, force, _link_or_claim)
     except OSError as exc:
-        full = _disk_full(exc, path)
-        if full is None:
-            raise
-        raise full from None
+        _raise_if_disk_full(exc, path)
+        raise
     finally:
         with deferred_signals():
             if tmp_path is not None:
@@ -202,13 +200,13 @@ def _rename_new_folder(tmp: Path, path: Path) -> None:
         raise
 
 
-def _disk_full(exc: OSError, path: Path) -> DiskFullError | None:
-    """A :class:`DiskFullError` naming ``path`` if ``exc`` means the disk or quota is full."""
+def _raise_if_disk_full(exc: OSError, path: Path) -> None:
+    """Raise a :class:`DiskFullError` naming ``path`` if ``exc`` means the disk or quota is full."""
     if exc.errno not in DISK_FULL_ERRNOS:
-        return None
+        return
     what = "disk quota exceeded" if exc.errno != errno.ENOSPC else "no space left on device"
-    return DiskFullError(f"{what} writing {path}; free some space or choose another output folder "
-                         "(nothing was written)")
+    raise DiskFullError(f"{what} writing {path}; free some space or choose another output folder "
+                        "(nothing was written)") from None
 
 
 def _umask() -> int:
@@ -251,10 +249,8 @@ def atomic_dir(path: Path, force: bool = False) -> Iterator[Path]:
             else:
                 _publish(tmp, path, False, _rename_new_folder)
     except OSError as exc:
-        full = _disk_full(exc, path)
-        if full is None:
-            raise
-        raise full from None
+        _raise_if_disk_full(exc, path)
+        raise
     finally:
         with deferred_signals():
             if tmp is not None and tmp.exists():

@@ -16,7 +16,7 @@ import json
 import os
 import stat
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from choreo.errors import ChoreoError
 
@@ -97,15 +97,7 @@ def parse_json(text: str, where: str, error: type[ChoreoError]) -> Any:
     ``where`` names the text in messages (a path, or "the metadata of PATH"). Raises ``error`` for
     invalid JSON and for nesting too deep, whether Python's parser gave up (``RecursionError``) or not.
     """
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise error(f"{where} is not valid JSON ({exc})") from None
-    except RecursionError:
-        raise error(_too_deep(where, "JSON")) from None
-    if nesting_depth(value, MAX_NESTING) > MAX_NESTING:
-        raise error(_too_deep(where, "JSON"))
-    return value
+    return _parse(json.loads, json.JSONDecodeError, "JSON", text, where, error)
 
 
 def optional_json_object(text: str) -> dict[str, Any]:
@@ -127,14 +119,21 @@ def parse_toml(text: str, where: str, error: type[ChoreoError]) -> dict[str, Any
     """``tomllib.loads(text)`` with the same nesting bound as :func:`parse_json`."""
     import tomllib
 
+    return _parse(tomllib.loads, tomllib.TOMLDecodeError, "TOML", text, where, error)
+
+
+def _parse(loads: Callable[[str], Any], invalid: type[Exception], language: str, text: str, where: str,
+           error: type[ChoreoError]) -> Any:
+    """``loads(text)``; ``invalid`` (the parser's own error), recursion or nesting past
+    :data:`MAX_NESTING` become ``error`` naming ``where``."""
     try:
-        value = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise error(f"{where} is not valid TOML ({exc})") from None
+        value = loads(text)
+    except invalid as exc:
+        raise error(f"{where} is not valid {language} ({exc})") from None
     except RecursionError:
-        raise error(_too_deep(where, "TOML")) from None
+        raise error(_too_deep(where, language)) from None
     if nesting_depth(value, MAX_NESTING) > MAX_NESTING:
-        raise error(_too_deep(where, "TOML"))
+        raise error(_too_deep(where, language))
     return value
 
 
