@@ -21,15 +21,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import soundfile as sf
+import torch
 
 from choreo import fileio
 from choreo.cli.main import _unexpected, main
-from choreo.errors import ExportError, OutputExistsError
+from choreo.errors import DiskFullError, ExportError, OutputExistsError
 from choreo.export import op2 as op2fmt
 from choreo.export import write_dance
 from choreo.generator import Generator, GeneratorConfig
 from choreo.robot import load_robot
-from choreo.training.checkpoint import ModelCheckpoint
+from choreo.training.checkpoint import ModelCheckpoint, save_torch_atomic
 from choreo.trajectory import Trajectory
 from test_export import smooth_dance
 
@@ -309,6 +310,13 @@ def test_a_full_disk_is_an_error_that_leaves_nothing(full_disk: Path, tmp_path: 
     assert f"error: no space left on device writing {out}" in done.stderr
     assert "free some space or choose another output folder" in done.stderr
     _no_traceback(done.stderr)
+    assert list(full_disk.iterdir()) == []
+
+
+def test_a_checkpoint_on_a_full_disk_is_a_disk_full_error_that_leaves_nothing(full_disk: Path) -> None:
+    out = full_disk / "model.pt"
+    with pytest.raises(DiskFullError, match="no space left on device writing"):
+        save_torch_atomic(out, {"weights": torch.zeros(64, 64)})  # 16 KiB of floats and more
     assert list(full_disk.iterdir()) == []
 
 

@@ -16,6 +16,7 @@ Both are written atomically (a temporary file renamed into place) and read with
 
 from __future__ import annotations
 
+import io
 import pickle
 import zipfile
 from dataclasses import dataclass, field
@@ -45,8 +46,10 @@ def save_torch_atomic(path: Path, obj: Any) -> None:
     train`` guards its ``--out`` folder with ``--force`` before it starts)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)  # serialised here, written by Python: a full disk is an OSError, not torch's RuntimeError
     with atomic_path(path, force=True) as tmp:
-        torch.save(obj, tmp)
+        tmp.write_bytes(buffer.getbuffer())
 
 
 def load_torch(path: Path, what: str) -> dict[str, Any]:
