@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -27,6 +28,18 @@ def _isolated_home(tmp_path_factory: pytest.TempPathFactory):
             os.environ.pop(k, None)
         else:
             os.environ[k] = v
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _default_signal_dispositions():
+    """Tests send real signals to choreo: give them an interactive shell's dispositions whatever started
+    pytest (a background job of a script ignores SIGINT, ``nohup`` ignores SIGHUP, and children inherit
+    what is ignored). Choreo leaves an ignored signal ignored, which a test asks for explicitly."""
+    wanted = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL, signal.SIGHUP: signal.SIG_DFL}
+    old = {signum: signal.signal(signum, handler) for signum, handler in wanted.items()}
+    yield
+    for signum, handler in old.items():
+        signal.signal(signum, handler)
 
 
 @pytest.fixture(scope="session")

@@ -294,7 +294,7 @@ def full_disk(tmp_path: Path):
     try:
         yield mount_point
     finally:
-        subprocess.run(["umount", str(mount_point)], capture_output=True)
+        subprocess.run(["umount", "--lazy", str(mount_point)], capture_output=True)
 
 
 def test_a_full_disk_is_an_error_that_leaves_nothing(full_disk: Path, tmp_path: Path) -> None:
