@@ -34,6 +34,7 @@ import mujoco
 import numpy as np
 
 from choreo.robot.model import Robot
+from choreo.signal import exponential_smoother
 from choreo.support import leg_mask, plant_feet, support_jacobians
 from choreo.trajectory import FPS
 
@@ -179,23 +180,6 @@ def zero_moment_point(robot: Robot, angles: np.ndarray, reference: np.ndarray | 
     """The ZMP (T, 2) m on the floor for angles (T, J) played with both soles planted (module
     docstring; the left foot as in :func:`centroidal_motion`)."""
     return _zmp(_Kinematics(robot, _reference(robot, reference)), np.asarray(angles, dtype=np.float64), fps)
-
-
-def exponential_smoother(signal: np.ndarray, tau_frames: float) -> np.ndarray:
-    """(T, K) -> (T, K): the bounded solution ``x`` of ``x - tau^2 x'' = signal`` (tau in frames),
-    i.e. ``signal`` convolved with ``exp(-|t| / tau) / (2 tau)`` (cut at 6 tau, normalised, ends held)."""
-    signal = np.asarray(signal, dtype=np.float64)
-    half = int(np.ceil(6.0 * tau_frames))
-    kernel = np.exp(-np.abs(np.arange(-half, half + 1)) / tau_frames)
-    return held_convolution(signal, kernel / kernel.sum())
-
-
-def held_convolution(signal: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """(T, K) -> (T, K): each column convolved with the odd-length ``kernel`` (2h + 1,), the
-    signal's first and last values held beyond its ends."""
-    half = kernel.size // 2
-    padded = np.pad(signal, ((half, half), (0, 0)), mode="edge")
-    return np.stack([np.convolve(padded[:, k], kernel, mode="valid") for k in range(signal.shape[1])], axis=1)
 
 
 class BalanceFilter:

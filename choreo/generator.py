@@ -24,6 +24,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from choreo.errors import ChoreoError
+from choreo.signal import gaussian_kernel
 
 FEATURE_DIM = 18
 GATE_INIT = 3.0  # sigmoid(3) = 0.95: the gate starts nearly open
@@ -305,18 +306,6 @@ class Generator(nn.Module):
         g.load_state_dict(state)
         g.eval()
         return g
-
-
-def gaussian_kernel(sigma_frames: float) -> np.ndarray:
-    """A normalised Gaussian (2h + 1,) with h = ceil(3 sigma); ``[1.0]`` for sigma <= 0.
-
-    Its gain is 1/sqrt(2) at 0.1325 / sigma_s Hz (sigma in seconds): 1.3 Hz for 10 frames at 100 fps.
-    """
-    if sigma_frames <= 0:
-        return np.ones(1)
-    half = int(np.ceil(3.0 * sigma_frames))
-    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_frames) ** 2)
-    return k / k.sum()
 
 
 def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 3000,

@@ -16,7 +16,7 @@ who steps, turns a foot out or shuffles: on OP2 that is most of what is left bet
    to and from it in the double support around it.
 3. :class:`Stepper` turns a dance into one that follows its plan: the centre of mass (CoM) path
    whose cart-table ZMP is the plan's (the ZMP convolved with ``exp(-|t| / tau) / (2 tau)``,
-   :func:`choreo.balance.exponential_smoother`), then per frame the nearest leg configuration with
+   :func:`choreo.signal.exponential_smoother`), then per frame the nearest leg configuration with
    the feet and the CoM there (:func:`choreo.support.solve_support`), then ``iterations`` passes
    that measure the multibody ZMP of the result and move the CoM against its error. Around each
    swing it adds :func:`servo_feedforward` to the leg commands: position servos as soft as OP2's
@@ -43,11 +43,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from choreo.balance import (GRAVITY, Placement, _centroidal_chunked, _Kinematics, _level, _zmp, _zmp_many,
-                            exponential_smoother, held_convolution)
+from choreo.balance import GRAVITY, Placement, _centroidal_chunked, _Kinematics, _level, _zmp, _zmp_many
 from choreo.robot.model import Robot
 from choreo.robot.stand import support_polygon
 from choreo.safety import limit_dynamics
+from choreo.signal import exponential_smoother, gaussian_low_pass
 from choreo.support import _FootFrames, _PlantedFeet, leg_mask, solve_support
 from choreo.trajectory import FPS
 
@@ -135,14 +135,6 @@ class StepConfig:
 TRAINING_STEPS = StepConfig(knee_margin_rad=0.0, zmp_guard_m=0.0)
 
 
-def _low_pass(signal: np.ndarray, sigma_frames: float) -> np.ndarray:
-    """``signal`` (T, K) through a Gaussian of ``sigma_frames`` along time (the ends held)."""
-    from choreo.generator import gaussian_kernel  # it imports torch
-
-    kernel = gaussian_kernel(sigma_frames)
-    return signal if kernel.size == 1 else held_convolution(signal, kernel)
-
-
 def knee_joints(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     """The knees: per leg chain, the joint that moves the shin (``robot.toml`` ``[mapping]``
     ``left_shin``/``right_shin``, whose first body or site it turns).
@@ -178,7 +170,7 @@ def knee_joints(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
 def _widen(mask: np.ndarray, frames: int, sigma_frames: float) -> np.ndarray:
     """(T,) in [0, 1]: ``mask`` (T,) bool grown by ``frames`` on each side, its edges low-passed."""
     grown = _grown(mask, max(0, int(frames))).astype(np.float64)
-    return np.clip(_low_pass(grown[:, None], sigma_frames)[:, 0], 0.0, 1.0)
+    return np.clip(gaussian_low_pass(grown[:, None], sigma_frames)[:, 0], 0.0, 1.0)
 
 
 def _changed_frames(source: np.ndarray, other: np.ndarray, plan: StepPlan, other_plan: StepPlan,
@@ -712,13 +704,13 @@ class Stepper:
             source, plan = calmed, new_plan
             self.guard_rounds += 1
         self.last_plan = plan
-        out[:, self.legs] = _low_pass(out[:, self.legs], config.leg_smoothing_s * fps)
+        out[:, self.legs] = gaussian_low_pass(out[:, self.legs], config.leg_smoothing_s * fps)
         if self.feedforward:
             weight = self.feedforward_weight(plan, fps)
             sigma = config.feedforward_smoothing_s * fps
-            ahead = servo_feedforward(self.robot, _low_pass(out, sigma), self.placement(plan),
+            ahead = servo_feedforward(self.robot, gaussian_low_pass(out, sigma), self.placement(plan),
                                       self.right_share(plan), fps, frames=np.flatnonzero(weight > 0))
-            out[:, self.legs] += weight[:, None] * _low_pass(ahead[:, self.legs], sigma)
+            out[:, self.legs] += weight[:, None] * gaussian_low_pass(ahead[:, self.legs], sigma)
             np.clip(out, self.robot.lower, self.robot.upper, out=out)
         if config.dynamics_limited:
             out[:, self.legs] = limit_dynamics(self.robot, out, fps)[:, self.legs]
@@ -737,7 +729,7 @@ class Stepper:
     def zmp_error(self, angles: np.ndarray, plan: StepPlan, fps: float = FPS) -> np.ndarray:
         """(T,) m: how far the multibody ZMP of ``angles`` (T, J) is from ``plan``'s, low-passed
         over ``zmp_guard_sigma_s``."""
-        error = _low_pass(self.zmp(angles, plan, fps) - plan.zmp, self.config.zmp_guard_sigma_s * fps)
+        error = gaussian_low_pass(self.zmp(angles, plan, fps) - plan.zmp, self.config.zmp_guard_sigma_s * fps)
         return np.linalg.norm(error, axis=1)
 
     def _solve_reach(self, fps: float) -> int:

@@ -9,11 +9,12 @@ import pinocchio as pin
 import pytest
 import torch
 
-from choreo.balance import BalanceFilter, DanceStabilizer, centroidal_motion, exponential_smoother, zero_moment_point
+from choreo.balance import BalanceFilter, DanceStabilizer, centroidal_motion, zero_moment_point
 from choreo.errors import ChoreoError
 from choreo.generator import Generator, GeneratorConfig, generate_angles
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
+from choreo.signal import exponential_smoother
 from choreo.support import _FootFrames, leg_mask, plant_feet
 from choreo.trajectory import Trajectory
 

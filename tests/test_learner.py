@@ -14,8 +14,9 @@ from hypothesis import strategies as st
 from choreo.cli.main import main as cli_main
 from choreo.discriminator import Discriminator, DiscriminatorConfig
 from choreo.errors import CheckpointError, ChoreoError
-from choreo.generator import Generator, GeneratorConfig, gaussian_kernel, generate, generate_angles
+from choreo.generator import Generator, GeneratorConfig, generate, generate_angles
 from choreo.robot import load_robot
+from choreo.signal import gaussian_kernel
 from choreo.simulation import Simulator
 from choreo.training import metrics
 from choreo.training.checkpoint import MODEL_FILE, STATE_FILE, load_model, load_training_state
