@@ -40,11 +40,11 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60, help="sampled frames per dance for the per-frame floors")
     args = ap.parse_args()
 
-    from choreo.balance import stabilizer_for
     from choreo.generator import Generator
     from choreo.paths import shared_dir
     from choreo.robot import load_robot
     from choreo.simulation import Simulator
+    from choreo.stages import build_stages
     from choreo.support import leg_mask, plant_feet, support_jacobians
     from choreo.training.checkpoint import load_model
     from choreo.training.data import load_many
@@ -60,7 +60,7 @@ def main() -> None:
     legs = leg_mask(robot)
 
     def through_stages(g: Generator) -> list[np.ndarray]:
-        stages = stabilizer_for(robot, g)
+        stages = build_stages(robot, model.stages, g.base_pose.detach().numpy())
         outs = []
         for d in dances:
             with torch.no_grad():

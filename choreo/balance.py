@@ -28,7 +28,6 @@ positions in m in the world frame of ``robot.data_at(reference)`` (z up, floor a
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import mujoco
 import numpy as np
@@ -265,19 +264,3 @@ class DanceStabilizer:
             out = self.balance.apply(out, fps)
         return out
 
-
-def stabilizer_for(robot: Robot, generator: Any, guards: bool = True) -> Any:
-    """The stages that a :class:`choreo.generator.Generator`'s config asks for, about its base pose:
-    a :class:`choreo.stepping.Stepper` (``step_feet``), else a :class:`DanceStabilizer`
-    (``plant_feet``, ``balance_filter``); None when it asks for none or the robot has no legs.
-    Either has ``apply(angles (T, J)) -> (T, J)``. ``guards=False`` turns off the stepper's
-    generation-time guards (its knee cap and ZMP guard), as training does."""
-    config = generator.config
-    if not config.stabilized or not leg_mask(robot).any():
-        return None
-    base = generator.base_pose.detach().cpu().numpy().astype(np.float64)
-    if config.step_feet:
-        from choreo.stepping import TRAINING_STEPS, Stepper  # it builds on this module
-
-        return Stepper(robot, base) if guards else Stepper(robot, base, TRAINING_STEPS)
-    return DanceStabilizer(robot, base, plant=config.plant_feet, balance=config.balance_filter)

@@ -9,13 +9,15 @@ can be generated in chunks with overlap and give exactly the same angles as one 
 
 The network stores the feature normalisation (mean/std of the training features) and the joint
 limits as buffers, so a saved state is self-contained.
+
+This module is the network only (torch and numpy): the model-based stages a dance passes after G
+are :mod:`choreo.stages`; running G and them for a robot, from a checkpoint, is :mod:`choreo.generate`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -48,15 +50,6 @@ class GeneratorConfig:
     gate_kernel: int = 0  # 0: the gate reads the decoder (music); k > 0: a k-tap conv over G's own motion
     leg_limit_fit: bool = False  # scale each frame's leg deviation into the limits instead of clipping each joint
     leg_limit_margin: float = 0.0  # rad the fit keeps from each leg limit (a straight knee is a singularity)
-    balance_filter: bool = False  # G's dances go through choreo.balance.BalanceFilter (needs the robot)
-    plant_feet: bool = False  # before the filter, choreo.support.plant_feet makes the double support exact
-    step_feet: bool = False  # instead of both, choreo.stepping.Stepper: the feet step where G's go
-
-    @property
-    def stabilized(self) -> bool:
-        """Whether stages outside G act on its dances (``plant_feet``, ``balance_filter``,
-        ``step_feet``): they need the robot."""
-        return self.plant_feet or self.balance_filter or self.step_feet
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -203,8 +196,8 @@ class Generator(nn.Module):
         none by default); the support map ``S`` (:meth:`set_support`; identity by default) keeps
         the part the robot can do on two planted feet; with ``config.leg_limit_fit`` each frame's leg
         deviation is then scaled into the limits whole (:meth:`_leg_fit`); the result is clipped to
-        the joint limits. ``config.plant_feet`` and ``config.balance_filter`` act outside G, on the
-        whole dance (:func:`generate_angles`).
+        the joint limits. The model-based stages (planted feet, the balance filter, steps) act
+        outside G, on the whole dance (:mod:`choreo.stages`, :func:`choreo.generate.dance_angles`).
 
         With ``config.filter_after_clip`` the low-pass comes last,
         ``smooth(clip(base + S (fade * gate * (pose - base))))``, which keeps the legs inside the
@@ -308,15 +301,12 @@ class Generator(nn.Module):
         return g
 
 
-def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 3000,
-                    robot: Any = None) -> np.ndarray:
+def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 3000) -> np.ndarray:
     """Angles (T, J) float64 rad for features (T, F) of a whole song, in bounded memory.
 
     The song is cut into chunks of ``chunk_frames`` frames (rounded to the stride), each computed
     with :attr:`Generator.context_frames` of music on both sides, so the result equals one pass.
-    A model whose config has ``plant_feet`` or ``balance_filter`` needs its ``robot``
-    (:class:`choreo.robot.Robot`): the whole dance then goes through
-    :class:`choreo.balance.DanceStabilizer` (exact double support, then the ZMP filter).
+    These are G's own angles; :func:`choreo.generate.dance_angles` adds the model-based stages.
     """
     features = np.asarray(features, dtype=np.float32)
     if features.ndim != 2 or features.shape[1] != model.config.feature_dim:
@@ -347,37 +337,4 @@ def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 
                 out[start:stop] = y.double().cpu().numpy()
     finally:
         model.train(was_training)
-    if model.config.stabilized:
-        from choreo.balance import stabilizer_for
-
-        if robot is None:
-            raise ChoreoError("this model balances its dances with the robot's kinematics; pass the robot")
-        stabilizer = stabilizer_for(robot, model)
-        out = stabilizer.apply(out) if stabilizer is not None else out
     return out
-
-
-def generate(checkpoint_or_model: Generator | str | Path | Any, features: np.ndarray,
-             which: str = "dancehat", chunk_frames: int = 3000, robot: Any = None) -> np.ndarray:
-    """The robot dance (T, J) rad for music ``features`` (T, 18) at 100 fps; any song length.
-
-    ``checkpoint_or_model`` is a :class:`Generator`, a checkpoint path (file or folder) or a
-    loaded :class:`choreo.training.checkpoint.ModelCheckpoint`; ``which`` picks the checkpoint's
-    ``"dancehat"`` (default) or ``"g_only"`` generator. Columns follow the robot's joint names.
-    Models with a balance filter (:func:`generate_angles`) use ``robot``, by default the checkpoint's.
-    """
-    if isinstance(checkpoint_or_model, Generator):
-        model = checkpoint_or_model
-    else:
-        from choreo.training.checkpoint import ModelCheckpoint, load_model
-
-        ckpt = checkpoint_or_model
-        if not isinstance(ckpt, ModelCheckpoint):
-            ckpt = load_model(Path(checkpoint_or_model))
-        model = ckpt.generator(which)
-        if robot is None and model.config.stabilized:
-            from choreo.robot import load_robot
-
-            robot = load_robot(ckpt.robot)
-            ckpt.check_robot(robot)
-    return generate_angles(model, features, chunk_frames=chunk_frames, robot=robot)

@@ -123,7 +123,7 @@ def make_dance(
     :class:`~choreo.errors.VerificationError` (exit code 3) and writes nothing if the dance still
     falls after repair, unless ``force`` (then it is written and marked unverified).
     """
-    from choreo.generator import generate
+    from choreo.generate import generate
     from choreo.training.checkpoint import default_checkpoint, load_model
 
     stages = _Stages(progress)

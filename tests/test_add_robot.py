@@ -456,7 +456,7 @@ def test_summary_is_printed(home, imported, capsys):
 def test_an_imported_robot_trains_and_evaluates(home, imported, tmp_path, capsys):
     """The OP3, imported from its MJCF, goes through ``prepare``, ``train`` and ``evaluate`` like a
     built-in robot: a checkpoint for it, Table II for its dance, and G's dance inside its limits."""
-    from choreo.generator import generate
+    from choreo.generate import generate
     from choreo.training.checkpoint import load_model
     from choreo.training.data import load_many
 

@@ -11,10 +11,12 @@ import torch
 
 from choreo.balance import BalanceFilter, DanceStabilizer, centroidal_motion, zero_moment_point
 from choreo.errors import ChoreoError
+from choreo.generate import dance_angles
 from choreo.generator import Generator, GeneratorConfig, generate_angles
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
 from choreo.signal import exponential_smoother
+from choreo.stages import StageConfig
 from choreo.support import _FootFrames, leg_mask, plant_feet
 from choreo.trajectory import Trajectory
 
@@ -107,35 +109,31 @@ def test_balance_filter_keeps_a_falling_dance_standing(nao):
 
 
 def test_a_model_with_a_balance_filter_needs_its_robot(nao):
-    config = GeneratorConfig(joints=nao.dof, channels=8, balance_filter=True)
-    g = Generator(config, nao.lower, nao.upper, base_pose=nao.stand_pose)
+    g = Generator(GeneratorConfig(joints=nao.dof, channels=8), nao.lower, nao.upper, base_pose=nao.stand_pose)
     g.set_smoothed_joints(leg_mask(nao))
+    stages = StageConfig(balance_filter=True)
     features = torch.randn(300, 18, generator=torch.Generator().manual_seed(0)).numpy()
     with pytest.raises(ChoreoError, match="robot"):
-        generate_angles(g, features)
-    plain = Generator(GeneratorConfig(joints=nao.dof, channels=8), nao.lower, nao.upper, base_pose=nao.stand_pose)
-    plain.load_state_dict(g.state_dict())
-    expected = BalanceFilter(nao, g.base_pose.numpy().astype(np.float64)).apply(generate_angles(plain, features))
-    np.testing.assert_allclose(generate_angles(g, features, robot=nao), expected, atol=1e-9)
+        dance_angles(g, features, stages)
+    expected = BalanceFilter(nao, g.base_pose.numpy().astype(np.float64)).apply(generate_angles(g, features))
+    np.testing.assert_allclose(dance_angles(g, features, stages, robot=nao), expected, atol=1e-9)
 
 
 def test_a_model_that_plants_its_feet_plants_them_before_the_filter(nao):
-    config = GeneratorConfig(joints=nao.dof, channels=8, balance_filter=True, plant_feet=True)
-    g = Generator(config, nao.lower, nao.upper, base_pose=nao.stand_pose)
+    g = Generator(GeneratorConfig(joints=nao.dof, channels=8), nao.lower, nao.upper, base_pose=nao.stand_pose)
     g.set_smoothed_joints(leg_mask(nao))
+    stages = StageConfig(balance_filter=True, plant_feet=True)
     with torch.no_grad():
         g.head.weight.mul_(5.0)  # legs far enough from the base for the planting to matter
     features = torch.randn(300, 18, generator=torch.Generator().manual_seed(1)).numpy()
     with pytest.raises(ChoreoError, match="robot"):
-        generate_angles(g, features)
-    plain = Generator(GeneratorConfig(joints=nao.dof, channels=8), nao.lower, nao.upper, base_pose=nao.stand_pose)
-    plain.load_state_dict(g.state_dict())
-    raw = generate_angles(plain, features)
+        dance_angles(g, features, stages)
+    raw = generate_angles(g, features)
     base = g.base_pose.numpy().astype(np.float64)
     planted = plant_feet(nao, raw, base, stride=4)
     assert np.abs(planted - raw).max() > 1e-4  # the case is exercised
     expected = BalanceFilter(nao, base).apply(planted)
-    np.testing.assert_allclose(generate_angles(g, features, robot=nao), expected, atol=1e-9)
+    np.testing.assert_allclose(dance_angles(g, features, stages, robot=nao), expected, atol=1e-9)
     np.testing.assert_allclose(DanceStabilizer(nao, base, plant=True, balance=False).apply(raw), planted, atol=1e-12)
 
 
@@ -180,20 +178,18 @@ def test_a_zmp_spike_does_not_throw_the_legs(nao, shared):
     from choreo.features import features_for_file
     from choreo.training.checkpoint import default_checkpoint, load_model
 
-    g = load_model(default_checkpoint("nao"), nao).generator("dancehat")
+    model = load_model(default_checkpoint("nao"), nao)
+    g = model.generator("dancehat")
     base = g.base_pose.double().numpy()
-    plain = Generator(GeneratorConfig.from_dict({**g.config.to_dict(), "balance_filter": False, "plant_feet": False}),
-                      nao.lower, nao.upper, base_pose=base)
-    plain.load_state_dict(g.state_dict())
     features = features_for_file(shared / "reference" / "dance" / "tang2018" / "DANCE_W_14" / "audio.mp3").values[:1000]
-    raw = generate_angles(plain, features)
+    raw = generate_angles(g, features)  # G's own angles: the stages are no part of the network
     stages = DanceStabilizer(nao, base)
     filter_ = stages.balance
     planted = plant_feet(nao, raw, base, stride=4)
     error = np.linalg.norm(filter_.zmp(planted) - filter_.target, axis=1)
     assert error.max() > 10 * filter_.max_error_m  # the spike is there
     clipped = stages.apply(raw)
-    np.testing.assert_array_equal(clipped, generate_angles(g, features, robot=nao))  # what the model dances
+    np.testing.assert_array_equal(clipped, dance_angles(g, features, model.stages, robot=nao))  # what it dances
     filter_.max_error_m = np.inf
     unclipped = stages.apply(raw)
     legs = leg_mask(nao)

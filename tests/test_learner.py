@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 from choreo.cli.main import main as cli_main
 from choreo.discriminator import Discriminator, DiscriminatorConfig
 from choreo.errors import CheckpointError, ChoreoError
-from choreo.generator import Generator, GeneratorConfig, generate, generate_angles
+from choreo.generate import dance_angles, generate
+from choreo.generator import Generator, GeneratorConfig, generate_angles
 from choreo.robot import load_robot
 from choreo.signal import gaussian_kernel
 from choreo.simulation import Simulator
@@ -343,7 +344,7 @@ def test_checkpoint_round_trip(trained, nao, clip):
     for k, v in trainer.G.state_dict().items():
         assert torch.equal(g.state_dict()[k], v.cpu()), k
     a = generate(out / MODEL_FILE, clip.features)
-    b = generate_angles(model.generator("dancehat"), clip.features, robot=nao)
+    b = dance_angles(model.generator("dancehat"), clip.features, model.stages, robot=nao)
     np.testing.assert_array_equal(a, b)
     assert a.shape == clip.angles.shape
     assert np.all(a >= nao.lower - 1e-6) and np.all(a <= nao.upper + 1e-6)
@@ -676,7 +677,7 @@ def test_trainer_simulates_and_imitates_the_balanced_dance(nao, clip, tmp_path):
     MuJoCo plays are G's output through the balance filter; the gradient reaches G as without it."""
     cfg = _tiny_config(pretrain_epochs=1, epochs=0, base_fractions=(0.5,), balance_filter=True, leg_limit_fit=True)
     trainer = Trainer(nao, [clip], tmp_path, cfg)
-    assert trainer.G.config.balance_filter and trainer.G.config.leg_limit_fit and trainer.stabilizer is not None
+    assert trainer.stages.balance_filter and trainer.G.config.leg_limit_fit and trainer.stabilizer is not None
     outs, stab = trainer.generate_for_training()
     with torch.no_grad():
         plain = trainer.G(trainer.features[0])[0]

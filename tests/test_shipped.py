@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from choreo.generator import generate_angles
+from choreo.generate import dance_angles
 from choreo.paths import builtin_checkpoints_dir
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
@@ -24,10 +24,11 @@ CARD_MSE = {
 @pytest.mark.parametrize("robot_name", sorted(CARD_MSE))
 def test_shipped_model_stands_at_its_cards_mse(robot_name, shared):
     robot = load_robot(robot_name)
-    g = load_model(builtin_checkpoints_dir() / robot_name / MODEL_FILE, robot).generator("dancehat")
+    model = load_model(builtin_checkpoints_dir() / robot_name / MODEL_FILE, robot)  # format 1: flags in G's config
+    g = model.generator("dancehat")
     root = shared / "reference" / "dance" / "tang2018"
     dances = load_many([root / name for name in CARD_MSE[robot_name]], robot)
-    dances_generated = [generate_angles(g, d.features, robot=robot) for d in dances]
+    dances_generated = [dance_angles(g, d.features, model.stages, robot) for d in dances]
     with Simulator(robot) as sim:
         runs = sim.play_many([Trajectory.from_fps(robot.joint_names, a) for a in dances_generated])
     for dance, angles, run in zip(dances, dances_generated, runs):

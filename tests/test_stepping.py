@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter1d
 
-from choreo.balance import DanceStabilizer, stabilizer_for
+from choreo.balance import DanceStabilizer
 from choreo.robot import load_robot
 from choreo.simulation import Simulator
+from choreo.stages import StageConfig, build_stages
 from choreo.stepping import (DOUBLE, LEFT_STANDS, RIGHT_STANDS, TRAINING_STEPS, FootGeometry, StepConfig, Stepper,
                              knee_joints, plan_steps, relative_feet)
 from choreo.support import leg_mask
@@ -182,10 +183,11 @@ def test_a_stepping_training_keeps_the_feet_moves_in_g_and_steps_its_dances(op2,
     assert np.array_equal(stepping.G.support.cpu().numpy(), eye)  # no support map: G may move the feet apart
     assert not np.allclose(planted.G.support.cpu().numpy(), eye)
     assert isinstance(stepping.stabilizer, Stepper) and not isinstance(planted.stabilizer, Stepper)
-    assert stepping.G.config.step_feet and not stepping.G.config.plant_feet and not stepping.G.config.balance_filter
-    assert isinstance(stabilizer_for(op2, stepping.G), Stepper)
+    assert stepping.stages == StageConfig(step_feet=True)  # saved beside G, not in its config
+    assert stepping.model_checkpoint().stages == stepping.stages
+    at_generation = build_stages(op2, stepping.stages, stepping.base)
+    assert isinstance(at_generation, Stepper) and at_generation.config == StepConfig()
     assert stepping.stabilizer.config == TRAINING_STEPS  # the generation-time guards are off in training
-    assert stabilizer_for(op2, stepping.G).config == StepConfig()
 
 
 @pytest.mark.parametrize("name, knees, limits", [("op2", ["l_knee", "r_knee"], [-2.2689, 2.2689]),

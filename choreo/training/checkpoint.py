@@ -3,10 +3,16 @@
 A checkpoint folder (``choreo.paths.user_checkpoints_dir()/ROBOT/`` unless ``--out``) holds:
 
 - ``model.pt``: what inference and ``choreo evaluate`` need. The robot's name, joint names,
-  limits, stand pose and velocity limits; the feature normalisation; the generator's shape and
-  three generator states: ``g_only`` (pre-trained on L_sim alone: the paper's "G-only"),
-  ``dancehat`` (the stable epoch with the lowest MSE, else the latest) and ``latest``; the
-  discriminator; a summary of the training.
+  limits, stand pose and velocity limits; the feature normalisation; the generator's shape
+  (``generator.config``, :class:`choreo.generator.GeneratorConfig`), the model-based stages its
+  dances pass (``generator.stages``, :class:`choreo.stages.StageConfig`, one for the checkpoint:
+  its three generators were trained with the same stages) and three generator states: ``g_only``
+  (pre-trained on L_sim alone: the paper's "G-only"), ``dancehat`` (the stable epoch with the
+  lowest MSE, else the latest) and ``latest``; the discriminator; a summary of the training.
+  Format 1 (before 2026-12-24) had no ``stages`` entry: the three flags ``plant_feet``,
+  ``balance_filter`` and ``step_feet`` sat in the generator's config; :func:`load_model` moves
+  them into :attr:`ModelCheckpoint.stages` (the file is not rewritten). Format 2 is written so
+  that an older choreo, which would read no stages, refuses the file instead.
 - ``train_state.pt``: everything ``choreo train --resume`` needs to continue exactly: model and
   optimiser states, RNG states, the replay buffer of labelled dances, the metrics history.
 
@@ -31,9 +37,11 @@ from choreo.errors import CheckpointError
 from choreo.fileio import atomic_path
 from choreo.generator import Generator
 from choreo.paths import builtin_checkpoints_dir, user_checkpoints_dir
+from choreo.stages import StageConfig
 
 FORMAT = "choreo-dancehat"
-VERSION = 1
+VERSION = 1  # train_state.pt
+MODEL_VERSION = 2  # model.pt: 2 holds the stage flags in "stages" beside G's config, 1 inside it
 MODEL_FILE = "model.pt"
 STATE_FILE = "train_state.pt"
 GENERATOR_KINDS = ("dancehat", "g_only", "latest")
@@ -64,7 +72,7 @@ def load_torch(path: Path, what: str) -> dict[str, Any]:
             f"{path} is not a readable choreo {what} ({type(exc).__name__}); retrain or re-copy it") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT or data.get("kind") != what:
         raise CheckpointError(f"{path} is not a choreo {what}; give a file written by 'choreo train'")
-    if int(data.get("version", 0)) > VERSION:
+    if int(data.get("version", 0)) > (MODEL_VERSION if what == "model" else VERSION):
         raise CheckpointError(f"{path} was written by a newer choreo (format {data.get('version')}); upgrade choreo")
     return data
 
@@ -87,6 +95,7 @@ class ModelCheckpoint:
     feature_std: np.ndarray
     generator_config: dict[str, Any]
     generators: dict[str, dict[str, torch.Tensor]]
+    stages: StageConfig = field(default_factory=StageConfig)  # the stages after G, for all its generators
     discriminator_config: dict[str, Any] | None = None
     discriminator_state: dict[str, torch.Tensor] | None = None
     summary: dict[str, Any] = field(default_factory=dict)
@@ -118,7 +127,7 @@ class ModelCheckpoint:
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
-            "format": FORMAT, "kind": "model", "version": VERSION,
+            "format": FORMAT, "kind": "model", "version": MODEL_VERSION,
             "robot": self.robot, "joint_names": list(self.joint_names),
             "normalisation": {
                 "lower": torch.as_tensor(self.lower, dtype=torch.float64),
@@ -128,7 +137,8 @@ class ModelCheckpoint:
                 "feature_mean": torch.as_tensor(self.feature_mean, dtype=torch.float64),
                 "feature_std": torch.as_tensor(self.feature_std, dtype=torch.float64),
             },
-            "generator": {"config": self.generator_config, "states": self.generators},
+            "generator": {"config": self.generator_config, "stages": self.stages.to_dict(),
+                          "states": self.generators},
             "summary": self.summary,
         }
         if self.discriminator_state is not None:
@@ -153,13 +163,16 @@ def load_model(path: Path, robot: Any | None = None) -> ModelCheckpoint:
         norm = data["normalisation"]
         gen = data["generator"]
         disc = data.get("discriminator")
+        config, stages = StageConfig.split(dict(gen["config"]))  # format 1: the flags in G's config
+        if "stages" in gen:
+            stages = StageConfig.from_dict(dict(gen["stages"]))
         ckpt = ModelCheckpoint(
             robot=str(data["robot"]),
             joint_names=tuple(str(n) for n in data["joint_names"]),
             lower=norm["lower"].numpy(), upper=norm["upper"].numpy(),
             stand_pose=norm["stand_pose"].numpy(), velocity_limit=norm["velocity_limit"].numpy(),
             feature_mean=norm["feature_mean"].numpy(), feature_std=norm["feature_std"].numpy(),
-            generator_config=dict(gen["config"]), generators=dict(gen["states"]),
+            generator_config=config, generators=dict(gen["states"]), stages=stages,
             discriminator_config=None if disc is None else dict(disc["config"]),
             discriminator_state=None if disc is None else disc["state"],
             summary=dict(data.get("summary", {})), path=path,

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from choreo.generator import generate_angles
+from choreo.generate import dance_angles
 from choreo.robot.model import Robot
 from choreo.safety import make_safe
 from choreo.simulation import Simulator
@@ -76,7 +76,7 @@ def evaluate(robot: Robot, dances: list[TrainingDance], model: ModelCheckpoint |
     for d in dances:
         dances_out["direct"].append(d.angles)
         for name, g in generators.items():
-            dances_out[name].append(generate_angles(g, d.features, robot=robot))
+            dances_out[name].append(dance_angles(g, d.features, ckpt.stages, robot))
     trajs = [Trajectory.from_fps(robot.joint_names, a) for m in METHODS for a in dances_out[m]]
     safe = [exported_dance(robot, a) for a in dances_out["dancehat"]] if exported else []
     trajs += [t for t, _ in safe]

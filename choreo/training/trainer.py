@@ -35,13 +35,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from choreo.balance import stabilizer_for
 from choreo.discriminator import Discriminator, DiscriminatorConfig
 from choreo.errors import CheckpointError, ChoreoError
 from choreo.features import change_tempo
 from choreo.generator import Generator, GeneratorConfig
 from choreo.robot.model import Robot
 from choreo.simulation import Simulator
+from choreo.stages import StageConfig, build_stages
 from choreo.support import flatten_feet, leg_mask, support_projector
 from choreo.trajectory import FPS, Trajectory
 from choreo.training import checkpoint as ckpt
@@ -123,6 +123,13 @@ class TrainConfig:
              "leg_smoothing_s": 0.0, "fade_in_s": 0.0, "gate_start_refine_steps": 0, "leg_limit_fit": False,
              "balance_filter": False, "plant_feet": False, "step_feet": False, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
+
+    def stage_config(self) -> StageConfig:
+        """The stages after G this training asks for (:mod:`choreo.stages`): the steps, or with
+        ``double_support`` the planted feet and the balance filter."""
+        planted = self.double_support and not self.step_feet
+        return StageConfig(plant_feet=self.plant_feet and planted, balance_filter=self.balance_filter and planted,
+                           step_feet=self.step_feet)
 
     def pretrain_lr_at(self, epoch: int) -> float:
         """The pre-training lr of epoch ``epoch`` (0-based): ``pretrain_lr`` decayed on a half cosine
@@ -249,10 +256,8 @@ class Trainer:
         self.legs = leg_mask(robot)
         g_config = GeneratorConfig(joints=J, channels=cfg.channels, leg_smoothing=self.leg_smoothing_frames,
                                    fade_in=cfg.fade_in_s * FPS, filter_after_clip=cfg.leg_filter_after_clip,
-                                   gate_kernel=cfg.gate_kernel, leg_limit_fit=cfg.leg_limit_fit,
-                                   balance_filter=cfg.balance_filter and cfg.double_support and not cfg.step_feet,
-                                   plant_feet=cfg.plant_feet and cfg.double_support and not cfg.step_feet,
-                                   step_feet=cfg.step_feet)
+                                   gate_kernel=cfg.gate_kernel, leg_limit_fit=cfg.leg_limit_fit)
+        self.stages = cfg.stage_config()  # saved beside G in the checkpoint
         self.G = Generator(g_config, robot.lower, robot.upper, mean, std, init_pose=self.stand,
                            base_pose=self.stand).to(self.device)
         self.G.set_smoothed_joints(self.legs)  # a no-op filter when leg_smoothing_s is 0
@@ -303,7 +308,7 @@ class Trainer:
             if cfg.double_support and not cfg.step_feet:  # a stepping G keeps the feet's moves
                 self.G.set_support(support_projector(robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
-        self.stabilizer = stabilizer_for(robot, self.G, guards=False)
+        self.stabilizer = build_stages(robot, self.stages, self.base, guards=False)
         self.saved_epochs = self.done_epochs
 
     def _stability_songs(self) -> list[np.ndarray]:
@@ -696,7 +701,7 @@ class Trainer:
             lower=self.robot.lower, upper=self.robot.upper, stand_pose=self.stand,
             velocity_limit=self.robot.velocity_limit,
             feature_mean=self.G.feature_mean.cpu().numpy(), feature_std=self.G.feature_std.cpu().numpy(),
-            generator_config=self.G.config.to_dict(), generators=gens,
+            generator_config=self.G.config.to_dict(), generators=gens, stages=self.stages,
             discriminator_config=self.D.config.to_dict(), discriminator_state=ckpt.state_to_cpu(self.D.state_dict()),
             summary=self.summary(),
         )
