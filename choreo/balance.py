@@ -28,12 +28,12 @@ positions in m in the world frame of ``robot.data_at(reference)`` (z up, floor a
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import mujoco
 import numpy as np
 
 from choreo.robot.model import Robot
+from choreo.signal import exponential_smoother
 from choreo.support import leg_mask, plant_feet, support_jacobians
 from choreo.trajectory import FPS
 
@@ -181,23 +181,6 @@ def zero_moment_point(robot: Robot, angles: np.ndarray, reference: np.ndarray | 
     return _zmp(_Kinematics(robot, _reference(robot, reference)), np.asarray(angles, dtype=np.float64), fps)
 
 
-def exponential_smoother(signal: np.ndarray, tau_frames: float) -> np.ndarray:
-    """(T, K) -> (T, K): the bounded solution ``x`` of ``x - tau^2 x'' = signal`` (tau in frames),
-    i.e. ``signal`` convolved with ``exp(-|t| / tau) / (2 tau)`` (cut at 6 tau, normalised, ends held)."""
-    signal = np.asarray(signal, dtype=np.float64)
-    half = int(np.ceil(6.0 * tau_frames))
-    kernel = np.exp(-np.abs(np.arange(-half, half + 1)) / tau_frames)
-    return held_convolution(signal, kernel / kernel.sum())
-
-
-def held_convolution(signal: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """(T, K) -> (T, K): each column convolved with the odd-length ``kernel`` (2h + 1,), the
-    signal's first and last values held beyond its ends."""
-    half = kernel.size // 2
-    padded = np.pad(signal, ((half, half), (0, 0)), mode="edge")
-    return np.stack([np.convolve(padded[:, k], kernel, mode="valid") for k in range(signal.shape[1])], axis=1)
-
-
 class BalanceFilter:
     """Moves the CoM of a dance so that its ZMP stays where the reference pose's is.
 
@@ -281,19 +264,3 @@ class DanceStabilizer:
             out = self.balance.apply(out, fps)
         return out
 
-
-def stabilizer_for(robot: Robot, generator: Any, guards: bool = True) -> Any:
-    """The stages that a :class:`choreo.generator.Generator`'s config asks for, about its base pose:
-    a :class:`choreo.stepping.Stepper` (``step_feet``), else a :class:`DanceStabilizer`
-    (``plant_feet``, ``balance_filter``); None when it asks for none or the robot has no legs.
-    Either has ``apply(angles (T, J)) -> (T, J)``. ``guards=False`` turns off the stepper's
-    generation-time guards (its knee cap and ZMP guard), as training does."""
-    config = generator.config
-    if not config.stabilized or not leg_mask(robot).any():
-        return None
-    base = generator.base_pose.detach().cpu().numpy().astype(np.float64)
-    if config.step_feet:
-        from choreo.stepping import TRAINING_STEPS, Stepper  # it builds on this module
-
-        return Stepper(robot, base) if guards else Stepper(robot, base, TRAINING_STEPS)
-    return DanceStabilizer(robot, base, plant=config.plant_feet, balance=config.balance_filter)
