@@ -230,6 +230,16 @@ def named_robot(path: Path) -> str | None:
     return name if isinstance(name, str) and name else None
 
 
+def robot_named_in_text(path: Path) -> str | None:
+    """The robot a text file's choreo metadata comment names (the first ``"robot":"..."`` in 200 000 characters).
+
+    For :func:`choreo.export.read_dance` without a robot; raises OSError if the file cannot be read.
+    """
+    head = path.read_text(encoding="utf-8", errors="replace")[:200_000]
+    marker = '"robot":"'
+    return head.split(marker, 1)[1].split('"', 1)[0] if marker in head else None
+
+
 def to_jsonable(value: Any) -> Any:
     """``value`` with numpy scalars/arrays and paths turned into JSON types."""
     if isinstance(value, dict):

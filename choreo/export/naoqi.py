@@ -169,6 +169,11 @@ def read_naoqi(path: Path, robot: Robot, variant: str = "bezier") -> Trajectory:
     return keyframes_to_trajectory(keys, metadata=meta)
 
 
+def robot_named_in(path: Path) -> Any:
+    """The ``"robot"`` a NAOqi file names at its top level (raises OSError/ValueError/AttributeError)."""
+    return json.loads(path.read_text(encoding="utf-8")).get("robot")
+
+
 def _parse_linear(block: dict[str, Any]) -> tuple[list[str], list[np.ndarray], list[np.ndarray]]:
     names = [str(n) for n in block["names"]]
     angles = [np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in block["angleLists"]]

@@ -482,3 +482,9 @@ def read_op2(path: Path, robot: Robot, start_page: int | None = None) -> Traject
     """The motion OP2 plays from the page chain starting at ``start_page`` (see :func:`read_op2_keyframes`)."""
     keys, meta = read_op2_keyframes(path, robot, start_page)
     return keyframes_to_trajectory(keys, metadata=meta)
+
+
+def robot_named_in(path: Path) -> Any:
+    """The robot the sidecar of ``path`` names; a motion file without one is taken to be for OP2."""
+    side = sidecar_path(path)
+    return json.loads(side.read_text(encoding="utf-8")).get("choreo", {}).get("robot") if side.is_file() else "op2"
