@@ -27,6 +27,7 @@ from scipy.interpolate import CubicHermiteSpline
 from choreo.errors import ChoreoError, ExportError, OutputExistsError, SafetyError, TrajectoryError
 from choreo.export import FORMATS, format_for, plan_export, read_dance, write_dance
 from choreo.export import op2 as op2fmt
+from choreo.export.formats import TABLE
 from choreo.export.keyframes import (DEFAULT_TOLERANCE_RAD, Keyframes, evaluate_keyframes, fit_error,
                                      fit_keyframes, key_grid, keyframes_to_trajectory)
 from choreo.export.naoqi import read_naoqi
@@ -437,6 +438,30 @@ def test_format_choice(nao: Robot, tmp_path: Path) -> None:
     assert read_dance(tmp_path / "dance.txt", nao, format="csv").frames == result.played.frames
     with pytest.raises(TrajectoryError):
         read_dance(tmp_path / "dance.txt", nao)
+
+
+def test_the_format_table_names_each_format_once_and_every_entry_round_trips(nao: Robot, op2: Robot,
+                                                                             tmp_path: Path) -> None:
+    """choreo.export.formats.TABLE: names, aliases and extensions unique; every entry plans, writes and
+    reads back by its name alone (a neutral extension), the robot taken from the file where it needs one."""
+    names = [alias for entry in TABLE for alias in (entry.name, *entry.aliases)]
+    extensions = [x for entry in TABLE for x in entry.extensions]
+    assert len(set(names)) == len(names) and len(set(extensions)) == len(extensions)
+    assert all(x.startswith(".") and x == x.lower() for x in extensions)
+    assert FORMATS == {entry.name: entry.extensions for entry in TABLE}
+    assert set(NAO_FORMATS) | set(OP2_FORMATS) == set(FORMATS)  # the property tests above reach every entry
+    for entry in TABLE:
+        assert all(format_for(Path(f"d{x.upper()}")) == entry.name for x in entry.extensions)
+        assert all(format_for(Path("d.txt"), alias) == entry.name for alias in (entry.name, *entry.aliases))
+        robot = op2 if entry.name == "op2" else nao
+        plan = plan_export(robot, smooth_dance(robot, 2.0, 1, 0.2, 0.5), entry.name)
+        path = tmp_path / f"{entry.name}.dance"
+        result = write_dance(path, robot, plan, format=entry.name, metadata=META)
+        assert result.format == entry.name and result.plan is plan
+        back = read_dance(path, None, format=entry.name)
+        assert back.joint_names == robot.joint_names and back.metadata["robot"] == robot.name, entry.name
+        assert np.allclose(back.times, plan.played.times, atol=1e-9, rtol=0), entry.name
+        assert np.max(np.abs(back.angles - plan.played.angles)) < 1e-7, entry.name
 
 
 def test_metadata_is_stored_in_every_format(nao: Robot, op2: Robot, tmp_path: Path) -> None:
