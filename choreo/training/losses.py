@@ -7,6 +7,7 @@ frames (the paper's 1/T_i), then dances are averaged.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -58,12 +59,30 @@ def stability_loss(fall_probability: torch.Tensor, mask: torch.Tensor | None = N
     return -_per_dance_mean(weight * log_stable, mask).mean()
 
 
-def generator_loss(generated: torch.Tensor, human: torch.Tensor, fall_probability: torch.Tensor,
-                   mask: torch.Tensor | None = None, logits: torch.Tensor | None = None,
-                   beta: BetaRule | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Eq. 9 with alpha_t = 1: (total, similarity, stability)."""
-    sim = similarity_loss(generated, human, mask)
-    stab = stability_loss(fall_probability, mask, beta=beta, logits=logits)
+def mean_similarity(generated: Sequence[torch.Tensor], human: Sequence[torch.Tensor]) -> torch.Tensor:
+    """L_sim of dances of their own lengths, (T_i, J) each: each dance's :func:`similarity_loss`,
+    then the mean over dances (each counts once)."""
+    return torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(generated, human)]).mean()
+
+
+def generator_loss(generated: torch.Tensor | Sequence[torch.Tensor], human: torch.Tensor | Sequence[torch.Tensor],
+                   fall_probability: torch.Tensor, mask: torch.Tensor | None = None,
+                   logits: torch.Tensor | None = None, beta: BetaRule | torch.Tensor | None = None, *,
+                   fall_mask: torch.Tensor | None = None,
+                   stability_weight: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Eq. 9 with alpha_t = 1: (total, similarity, stability), ``total = similarity + stability``.
+
+    ``generated`` and ``human``: (B, T, J) tensors with ``mask`` (B, T), or lists of dances (T_i, J)
+    of their own lengths (:func:`mean_similarity`). ``fall_probability`` (and ``logits``) (B', T'):
+    D on G's dances or on windows of them, masked by ``fall_mask`` (default: ``mask``).
+    ``stability_weight`` multiplies the stability term (the trainer's rollback boost).
+    """
+    if isinstance(generated, torch.Tensor):
+        sim = similarity_loss(generated, human, mask)
+    else:
+        sim = mean_similarity(generated, human)
+    stab_mask = mask if fall_mask is None else fall_mask
+    stab = stability_weight * stability_loss(fall_probability, stab_mask, beta=beta, logits=logits)
     return sim + stab, sim, stab
 
 

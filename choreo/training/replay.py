@@ -1,7 +1,8 @@
 """A replay buffer of simulated dance windows and their fall labels, for training D.
 
 Each item is a window of joint angles (W, J) (float32, rad), the number of valid frames (the
-rest is padding) and the first fallen frame (``W`` or more: it never fell), so F_t = 1(t >= fall).
+rest is padding) and the first fallen frame (``W`` or more: it never fell), so F_t = 1(t >= fall)
+(:func:`choreo.training.losses.fall_labels`).
 The buffer is a ring: the oldest items are replaced first. Its arrays go into the training state
 so a resumed training sees exactly the same labelled dances.
 """
@@ -12,6 +13,8 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from choreo.training.losses import fall_labels
 
 
 class ReplayBuffer:
@@ -45,9 +48,9 @@ class ReplayBuffer:
               device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(angles (B, W, J), labels F_t (B, W), mask (B, W)) as float32 tensors."""
         t = np.arange(self.frames)[None, :]
-        labels = (t >= self.fall[slots][:, None]).astype(np.float32)
+        labels = fall_labels(torch.from_numpy(self.fall[slots]), self.frames)
         mask = (t < self.valid[slots][:, None]).astype(np.float32)
-        return (torch.from_numpy(self.angles[slots]).to(device), torch.from_numpy(labels).to(device),
+        return (torch.from_numpy(self.angles[slots]).to(device), labels.to(device),
                 torch.from_numpy(mask).to(device))
 
     def sample(self, rng: np.random.Generator, count: int, recent: np.ndarray | None = None) -> np.ndarray:

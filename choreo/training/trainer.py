@@ -46,7 +46,7 @@ from choreo.support import flatten_feet, leg_mask, support_projector
 from choreo.trajectory import FPS, Trajectory
 from choreo.training import checkpoint as ckpt
 from choreo.training.data import TrainingDance
-from choreo.training.losses import BetaRule, discriminator_loss, similarity_loss, stability_loss
+from choreo.training.losses import BetaRule, discriminator_loss, generator_loss, mean_similarity, stability_loss
 from choreo.training.replay import ReplayBuffer
 from choreo.training.windows import blend_toward, build_windows, perturb, sample_windows
 
@@ -188,11 +188,6 @@ class EpochRecord:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-
-def _mean_similarity(outs: list[torch.Tensor], targets: list[torch.Tensor]) -> torch.Tensor:
-    """L_sim averaged over dances, each counting once: ``outs`` and ``targets`` (T_i, J) each."""
-    return torch.stack([similarity_loss(o[None], t[None]) for o, t in zip(outs, targets)]).mean()
 
 
 def configure_torch(threads: int, seed: int) -> None:
@@ -466,7 +461,7 @@ class Trainer:
         for group in self.opt_pre.param_groups:
             group["lr"] = self.config.pretrain_lr_at(self.pretrain_done)
         outs = self.generate_all()
-        loss = _mean_similarity(outs, self.similarity_targets)
+        loss = mean_similarity(outs, self.similarity_targets)
         mse_value = self._mse_to_human(outs, loss)
         self.opt_pre.zero_grad(set_to_none=True)
         loss.backward()
@@ -482,7 +477,7 @@ class Trainer:
         if self.similarity_targets is self.targets:
             return float(loss.detach())
         with torch.no_grad():
-            return float(_mean_similarity(outs, self.targets))
+            return float(mean_similarity(outs, self.targets))
 
     def _end_pretraining(self) -> None:
         """Keep G-only, then start the gate where G's own dances stand.
@@ -538,8 +533,6 @@ class Trainer:
         self.D.train()
         clock = _Clock()
         outs, stab_outs = self.generate_for_training()
-        sim_loss = _mean_similarity(outs, self.similarity_targets)
-        mse_value = self._mse_to_human(outs, sim_loss)
         frames = [d.frames for d in self.dances] + [f.shape[1] for f in self.stability_features]
         windows = sample_windows(self.rng, frames, cfg.windows_per_epoch, cfg.ramp_frames, cfg.window_frames,
                                  cfg.start_fraction, cfg.hard_fraction, self.last_falls)
@@ -586,11 +579,13 @@ class Trainer:
         d_loss = self._train_discriminator(slots)
         clock.lap("discriminator")
 
-        # G: Eq. 9
+        # G: Eq. 9, L_sim on the whole dances, the stability term on the windows
         logits = self.D.logits(win)
         prob = torch.sigmoid(logits)
         mask = torch.from_numpy((np.arange(win.shape[1])[None, :] < valid[:, None]).astype(np.float32)).to(self.device)
-        stab = self.stability_boost * stability_loss(prob, mask, beta=self.beta, logits=logits)
+        total, sim_loss, stab = generator_loss(outs, self.similarity_targets, prob, logits=logits, beta=self.beta,
+                                               fall_mask=mask, stability_weight=self.stability_boost)
+        mse_value = self._mse_to_human(outs, sim_loss)
         with torch.no_grad():
             bce = stability_loss(prob, mask, beta=torch.ones_like(prob), logits=logits)
         if stable:
@@ -607,7 +602,7 @@ class Trainer:
             self.opt_g.zero_grad(set_to_none=True)
             gate = self._gate_parameters()
             if stable or not gate or not cfg.gate_yields_when_falling:
-                (sim_loss + stab).backward()
+                total.backward()
             else:  # a dance fell: L_sim keeps shaping the pose, but may not open the gate further
                 sim_loss.backward(retain_graph=True)
                 for p in gate:
