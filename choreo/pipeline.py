@@ -9,7 +9,6 @@ ramps from and back to the stand pose) -> the exact keys of the export format
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ from choreo.features import features_for_file
 from choreo.fileio import check_output_path
 from choreo.repair import repair
 from choreo.robot.model import Robot
+from choreo.runtime import Stopwatch, seed_everything
 from choreo.safety import make_safe
 from choreo.simulation import SimulationResult, Simulator
 from choreo.trajectory import FPS, Trajectory
@@ -82,7 +82,8 @@ class _Stages:
     """Times each stage (s, summed if it runs again) and reports its progress to ``progress``."""
 
     def __init__(self, progress: ProgressCallback | None) -> None:
-        self.timings: dict[str, float] = {}
+        self._watch = Stopwatch()
+        self.timings = self._watch.laps
         self._progress = progress or (lambda _stage, _done, _total: None)
 
     @contextmanager
@@ -96,12 +97,9 @@ class _Stages:
                 last = min(float(total), float(done))
                 self._progress(name, last, total)
 
-        start = time.perf_counter()
         self._progress(name, 0.0, total)
-        try:
+        with self._watch.measure(name):
             yield tick
-        finally:
-            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - start
         self._progress(name, total, total)
 
 
@@ -138,7 +136,7 @@ def make_dance(
     with stages.stage("generation"):
         ckpt_path = Path(checkpoint) if checkpoint is not None else default_checkpoint(robot.name)
         model = load_model(ckpt_path, robot)
-        _seed_everything(seed)
+        seed_everything(seed)
         angles = generate(model, features.values, robot=robot)
         raw = Trajectory.from_fps(robot.joint_names, angles, FPS)
     with stages.stage("safety"):
@@ -235,10 +233,3 @@ def checkpoint_metadata(path: Path) -> dict[str, str]:
 
     file = model_path(Path(path))
     return {"checkpoint": f"{file.parent.name}/{file.name}", "checkpoint_sha256": sha256_file(file)}
-
-
-def _seed_everything(seed: int) -> None:
-    import torch
-
-    np.random.seed(seed % (2**32))
-    torch.manual_seed(seed)

@@ -40,6 +40,7 @@ from choreo.errors import CheckpointError, ChoreoError
 from choreo.features import change_tempo
 from choreo.generator import Generator, GeneratorConfig
 from choreo.robot.model import Robot
+from choreo.runtime import Stopwatch, seed_everything
 from choreo.simulation import Simulator
 from choreo.stages import StageConfig, build_stages
 from choreo.support import flatten_feet, leg_mask, support_projector
@@ -190,14 +191,6 @@ class EpochRecord:
         return asdict(self)
 
 
-def configure_torch(threads: int, seed: int) -> None:
-    """Fixed thread count, deterministic kernels, seeded RNGs: the same seed gives the same training."""
-    torch.set_num_threads(max(1, threads))
-    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-    torch.use_deterministic_algorithms(True, warn_only=True)
-    torch.manual_seed(seed)
-
-
 def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
@@ -242,7 +235,7 @@ class Trainer:
             self.config.threads = int(threads)
         cfg = self.config
         cfg.torch_threads = cfg.resolved_torch_threads()  # stored, so a resume computes the same way
-        configure_torch(cfg.torch_threads, cfg.seed)
+        seed_everything(cfg.seed, threads=cfg.torch_threads)  # deterministic kernels, fixed threads
         self.rng = np.random.default_rng(cfg.seed)
         self.beta = BetaRule(cfg.omega, cfg.delta, cfg.epsilon)
         J = robot.dof
@@ -531,7 +524,7 @@ class Trainer:
             self._end_pretraining()
         self.G.train()
         self.D.train()
-        clock = _Clock()
+        clock = Stopwatch(digits=4)  # seconds in each stage of the epoch (for the log and the benchmark)
         outs, stab_outs = self.generate_for_training()
         frames = [d.frames for d in self.dances] + [f.shape[1] for f in self.stability_features]
         windows = sample_windows(self.rng, frames, cfg.windows_per_epoch, cfg.ramp_frames, cfg.window_frames,
@@ -796,19 +789,6 @@ def _adapt(value: float, stood: np.ndarray, low: float, high: float) -> float:
     elif share > 0.65:
         value *= 1.25
     return float(np.clip(value, low, high))
-
-
-class _Clock:
-    """Wall-clock seconds spent in each stage of an epoch (for the log and the benchmark)."""
-
-    def __init__(self) -> None:
-        self.laps: dict[str, float] = {}
-        self._last = time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        now = time.perf_counter()
-        self.laps[name] = round(self.laps.get(name, 0.0) + now - self._last, 4)
-        self._last = now
 
 
 def _opt_state_cpu(opt: torch.optim.Optimizer) -> dict[str, Any]:
