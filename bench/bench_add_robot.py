@@ -33,6 +33,7 @@ def main(repeats: int = 3) -> None:
     with tempfile.TemporaryDirectory() as home:
         os.environ["CHOREO_HOME"] = home
         from choreo.robot.importer import import_robot
+        from choreo.simulation import hold_pose
 
         print(f"{'robot':28s} {'process s':>10s} {'import s':>9s}  stands")
         for label, rel in ROBOTS.items():
@@ -44,7 +45,7 @@ def main(repeats: int = 3) -> None:
                                check=True, capture_output=True, env=dict(os.environ))
                 process.append(time.perf_counter() - start)
                 start = time.perf_counter()
-                result = import_robot(path, name=f"i{k}", force=True)
+                result = import_robot(path, name=f"i{k}", force=True, hold_pose=hold_pose)
                 inside.append(time.perf_counter() - start)
                 stands = result.stands
             for folder in Path(home, "robots").iterdir():

@@ -271,6 +271,15 @@ def simulate(robot: Robot, trajectory: Trajectory, stop_at_fall: bool = True, nt
         return sim.play(trajectory, stop_at_fall=stop_at_fall)
 
 
+def hold_pose(robot: Robot, pose: dict[str, float], duration_s: float) -> SimulationResult:
+    """Hold ``pose`` (joint -> rad, missing joints at 0) for ``duration_s``, starting on the floor;
+    the result says if it fell. ``choreo add-robot``'s stand test (:mod:`choreo.robot.stand`)."""
+    angles = np.array([pose.get(n, 0.0) for n in robot.joint_names])
+    frames = int(round(duration_s * FPS)) + 1
+    traj = Trajectory.from_fps(robot.joint_names, np.repeat(angles[None], frames, axis=0), FPS)
+    return simulate(robot, traj)
+
+
 def read_dance_for(robot: Robot, path: Path | str) -> tuple[Trajectory, list[str]]:
     """Read a dance file to play it on ``robot``: the dance (robot joint order) and notes for the user.
 

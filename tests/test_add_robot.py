@@ -29,6 +29,7 @@ from choreo.robot.inertia import Inertial, box_inertia, combine, is_physical, is
 from choreo.robot.meshes import PackageResolver, parse_package_dirs
 from choreo.robot.primitives import fit_primitive
 from choreo.robot.stand import polygon_centroid, polygon_margin, stand_test, zero_pose
+from choreo.simulation import hold_pose
 
 REF = shared_dir() / "reference" / "robots"
 NAO_DIR = REF / "nao" / "ros-naoqi_nao_robot" / "urdf" / "naoV50_generated_urdf"
@@ -62,7 +63,7 @@ def home(tmp_path_factory):
 @pytest.fixture(scope="module")
 def imported(home):
     """Every reference robot imported once: name -> ImportResult."""
-    return {name: import_robot(path, name=name) for name, path in SOURCES.items()}
+    return {name: import_robot(path, name=name, hold_pose=hold_pose) for name, path in SOURCES.items()}
 
 
 def _toml(home: Path, name: str) -> dict:
@@ -111,7 +112,7 @@ def test_reference_robot_imports_with_correct_chains_and_stands(imported, home, 
     assert data["import"]["stands"] is True
     assert data["import"]["source"] == str(SOURCES[name].resolve())
     # the stand test result is reproducible from the installed folder
-    assert not stand_test(robot, dict(zip(robot.joint_names, robot.stand_pose)), duration_s=3.0).fell
+    assert not stand_test(robot, dict(zip(robot.joint_names, robot.stand_pose)), hold_pose, duration_s=3.0).fell
 
 
 @pytest.mark.slow
@@ -294,7 +295,7 @@ def plain_humanoid(a_side: int) -> str:
 @pytest.mark.parametrize("a_side", [1, -1])
 def test_sides_from_geometry_spine_and_composite_joints(home, tmp_path, a_side):
     (tmp_path / "plain.xml").write_text(plain_humanoid(a_side))
-    result = import_robot(tmp_path / "plain.xml", name=f"plain{a_side}")
+    result = import_robot(tmp_path / "plain.xml", name=f"plain{a_side}", hold_pose=hold_pose)
     left, right = ("a", "b") if a_side > 0 else ("b", "a")
     leg = ["hip_yaw", "hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll"]
     assert result.chains == {
@@ -332,7 +333,7 @@ def test_stand_test_detects_a_fall(imported):
     pose = dict(zip(robot.joint_names, robot.stand_pose))
     for joint in ("LAnklePitch", "RAnklePitch"):
         pose[joint] += 0.5  # lean far forward
-    result = stand_test(robot, pose)
+    result = stand_test(robot, pose, hold_pose)
     assert result.fell and result.fall_time_s < 5.0
 
 
@@ -343,10 +344,10 @@ def test_front_heavy_robot_gets_a_balanced_stand_pose(home, tmp_path):
     heavy = text.replace('<origin rpy="0 0 0" xyz="-0.00413 0 0.04342" />', '<origin rpy="0 0 0" xyz="0.09 0 0.04342" />')
     assert heavy != text
     (tmp_path / "front.urdf").write_text(heavy)
-    result = import_robot(tmp_path / "front.urdf", name="nao_front")
+    result = import_robot(tmp_path / "front.urdf", name="nao_front", hold_pose=hold_pose)
     assert result.stands and result.stand_kind.startswith("balanced")
     robot = load_robot("nao_front")
-    assert stand_test(robot, zero_pose(robot.config)).fell
+    assert stand_test(robot, zero_pose(robot.config), hold_pose).fell
     stand = dict(zip(robot.joint_names, robot.stand_pose))
     assert stand["LHipPitch"] < -0.02 and stand["LAnklePitch"] > 0.02  # leaned back over the feet
 
@@ -360,7 +361,7 @@ def test_mapping_file_overrides(home, tmp_path):
         '[stand]\nLKneePitch = 0.3\nRKneePitch = 0.3\nLHipPitch = -0.15\nRHipPitch = -0.15\n'
         'LAnklePitch = -0.15\nRAnklePitch = -0.15\n'
     )
-    result = import_robot(NAO_NOMESH, name="nao_mine", mapping_file=mapping)
+    result = import_robot(NAO_NOMESH, name="nao_mine", mapping_file=mapping, hold_pose=hold_pose)
     data = _toml(home, "nao_mine")
     assert data["chains"]["head"] == ["HeadYaw"]
     assert data["chains"]["left_leg"][0] == "LHipYawPitch"  # the rest is still detected

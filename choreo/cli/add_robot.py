@@ -59,8 +59,10 @@ def add_robot_command(
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Import a humanoid (URDF or MJCF): limits, chains, mapping, stand pose and a 10 s stand test."""
+    from choreo.simulation import hold_pose
+
     result = import_robot(file, name=name, package_dirs=_package_dirs(package_dir), mapping_file=mapping,
-                          force=force, control_period_s=control_period)
+                          force=force, control_period_s=control_period, hold_pose=hold_pose)
     if json_out:
         emit_json(result.to_dict())
         return

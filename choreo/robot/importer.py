@@ -50,7 +50,7 @@ from choreo.robot.overrides import UserOverrides, check_names, read_overrides
 from choreo.robot.registry import validate_robot_name
 from choreo.robot.scene import compile_scene
 from choreo.robot.source import SourceRobot
-from choreo.robot.stand import STAND_TEST_S, StandOutcome, find_stand_pose, robot_with_stand, stand_test
+from choreo.robot.stand import STAND_TEST_S, HoldPose, StandOutcome, find_stand_pose, robot_with_stand, stand_test
 from choreo.robot.urdf_import import read_urdf
 
 MJCF_NAME = "robot.xml"
@@ -156,7 +156,10 @@ class RobotImporter:
 
     def __init__(self, source: Path, name: str | None = None, package_dirs: dict[str, Path] | None = None,
                  mapping_file: Path | None = None, force: bool = False,
-                 control_period_s: float = DEFAULT_CONTROL_PERIOD_S) -> None:
+                 control_period_s: float = DEFAULT_CONTROL_PERIOD_S, *, hold_pose: HoldPose) -> None:
+        """``hold_pose``: the stand test's simulation (:func:`choreo.simulation.hold_pose`), from the caller
+        (the simulation sits above ``robot/``)."""
+        self.hold_pose = hold_pose
         self.source = Path(source).expanduser()
         self.format = detect_format(self.source)
         self.source = self.source.resolve()
@@ -279,10 +282,10 @@ class RobotImporter:
         if self.overrides.stand is not None:
             pose = {j.name: 0.0 for j in config.joints}
             pose.update(self.overrides.stand)
-            result = stand_test(robot_with_stand(config, pose, scene), pose)
+            result = stand_test(robot_with_stand(config, pose, scene), pose, self.hold_pose)
             return StandOutcome(pose, "from the mapping file", result, float("nan"))
         legs = list(plan.chains.get("left_leg", [])) + list(plan.chains.get("right_leg", []))
-        return find_stand_pose(tree, config, scene, plain, legs, plan.leg_length_m)
+        return find_stand_pose(tree, config, scene, plain, legs, plan.leg_length_m, self.hold_pose)
 
     def _toml(self, src: SourceRobot, specs, couplings, gains, plan: BodyPlan, stand: dict[str, float],
               outcome: StandOutcome | None = None) -> dict[str, Any]:
@@ -340,7 +343,8 @@ class RobotImporter:
 
 def import_robot(source: Path, name: str | None = None, package_dirs: dict[str, Path] | None = None,
                  mapping_file: Path | None = None, force: bool = False,
-                 control_period_s: float = DEFAULT_CONTROL_PERIOD_S) -> ImportResult:
-    """Import a URDF/MJCF humanoid into ``$CHOREO_HOME/robots/NAME`` (see the module docstring)."""
-    return RobotImporter(source, name, package_dirs, mapping_file, force, control_period_s).run()
+                 control_period_s: float = DEFAULT_CONTROL_PERIOD_S, *, hold_pose: HoldPose) -> ImportResult:
+    """Import a URDF/MJCF humanoid into ``$CHOREO_HOME/robots/NAME`` (see the module docstring);
+    ``hold_pose`` runs the stand test (:func:`choreo.simulation.hold_pose`)."""
+    return RobotImporter(source, name, package_dirs, mapping_file, force, control_period_s, hold_pose=hold_pose).run()
 

@@ -8,13 +8,17 @@
    (``log6`` errors), the CoM ``xy`` and the root height; tried straight and with the hips lowered by
    5 % and 10 % of the leg length.
 3. The **stand test** holds the pose for :data:`STAND_TEST_S` seconds in choreo's own simulation
-   (:func:`choreo.simulation.simulate`); the first candidate that does not fall is the stand pose.
+   (:func:`choreo.simulation.hold_pose`); the first candidate that does not fall is the stand pose.
+   The simulation sits above ``robot/``, so the caller hands its ``hold_pose`` in (:data:`HoldPose`):
+   ``choreo add-robot`` (:mod:`choreo.cli.add_robot`) passes it to :func:`choreo.robot.importer.import_robot`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import mujoco
 import numpy as np
@@ -24,12 +28,25 @@ from choreo.robot.body_geometry import body_points
 from choreo.robot.config import RobotConfig
 from choreo.robot.kinematics import KinematicTree
 from choreo.robot.model import Robot
-from choreo.simulation import SimulationResult, simulate
-from choreo.trajectory import FPS, Trajectory
 
 STAND_TEST_S = 10.0
 CROUCH_FRACTIONS = (0.0, 0.05, 0.10)
 _SOLE_TOLERANCE_M = 0.003
+
+
+class StandResult(Protocol):
+    """What the stand test reads of a simulation (:class:`choreo.simulation.SimulationResult`)."""
+
+    @property
+    def fell(self) -> bool: ...
+
+    fall_time_s: float | None
+    fall_reason: str | None
+
+
+HoldPose = Callable[[Robot, dict[str, float], float], StandResult]
+"""``hold(robot, pose, duration_s)``: hold ``pose`` (joint -> rad) for ``duration_s`` in simulation
+from the floor (:func:`choreo.simulation.hold_pose`)."""
 
 
 @dataclass(frozen=True)
@@ -38,7 +55,7 @@ class StandOutcome:
 
     pose: dict[str, float]
     kind: str  # "zero" or "balanced (crouch x %)"
-    result: SimulationResult
+    result: StandResult
     com_margin_m: float
 
     @property
@@ -172,12 +189,9 @@ class BalanceSolver:
         return out
 
 
-def stand_test(robot: Robot, pose: dict[str, float], duration_s: float = STAND_TEST_S) -> SimulationResult:
-    """Hold ``pose`` for ``duration_s`` in simulation, starting on the floor; the result says if it fell."""
-    angles = np.array([pose.get(n, 0.0) for n in robot.joint_names])
-    frames = int(round(duration_s * FPS)) + 1
-    traj = Trajectory.from_fps(robot.joint_names, np.repeat(angles[None], frames, axis=0), FPS)
-    return simulate(robot, traj)
+def stand_test(robot: Robot, pose: dict[str, float], hold: HoldPose, duration_s: float = STAND_TEST_S) -> StandResult:
+    """Hold ``pose`` for ``duration_s`` in simulation (``hold``), starting on the floor; the result says if it fell."""
+    return hold(robot, pose, duration_s)
 
 
 def robot_with_stand(config: RobotConfig, pose: dict[str, float], mj_model: mujoco.MjModel) -> Robot:
@@ -202,7 +216,7 @@ def com_margin(tree: KinematicTree, config: RobotConfig, pose: dict[str, float],
 
 
 def find_stand_pose(tree: KinematicTree, config: RobotConfig, mj_model: mujoco.MjModel, plain: mujoco.MjModel,
-                    leg_joints: list[str], leg_length_m: float) -> StandOutcome:
+                    leg_joints: list[str], leg_length_m: float, hold: HoldPose) -> StandOutcome:
     """Try the zero pose, then balanced poses; return the first that passes the stand test (else the best)."""
     d = mujoco.MjData(plain)
     free = next(j for j in range(plain.njnt) if plain.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE)
@@ -222,7 +236,7 @@ def find_stand_pose(tree: KinematicTree, config: RobotConfig, mj_model: mujoco.M
     tried: list[StandOutcome] = []
     margin = com_margin(tree, config, base, polygon)
     if margin > 0:
-        result = stand_test(robot_with_stand(config, base, mj_model), base)
+        result = stand_test(robot_with_stand(config, base, mj_model), base, hold)
         tried.append(StandOutcome(base, "zero", result, margin))
         if not result.fell:
             return tried[-1]
@@ -230,7 +244,7 @@ def find_stand_pose(tree: KinematicTree, config: RobotConfig, mj_model: mujoco.M
     for crouch in CROUCH_FRACTIONS:
         pose = solver.solve(base, crouch * leg_length_m)
         margin = com_margin(tree, config, pose, polygon)
-        result = stand_test(robot_with_stand(config, pose, mj_model), pose)
+        result = stand_test(robot_with_stand(config, pose, mj_model), pose, hold)
         tried.append(StandOutcome(pose, f"balanced (hips {100 * crouch:.0f} % of the leg lower)", result, margin))
         if not result.fell:
             return tried[-1]
