@@ -94,3 +94,77 @@ def test_no_import_circle_through_the_generator():
         if name not in seen:
             seen.add(name)
             todo.extend(graph.get(name, ()))
+
+
+def _robot_modules(modules: dict[str, Path]) -> list[str]:
+    return [name for name in modules if name == "choreo.robot" or name.startswith("choreo.robot.")]
+
+
+def test_robot_imports_nothing_from_the_simulation():
+    """``robot/`` sits below the simulation: the stand test gets its simulation from the caller
+    (``choreo add-robot`` hands :func:`choreo.simulation.hold_pose` in)."""
+    modules = _modules()
+    for name in _robot_modules(modules):
+        imported = _choreo_imports(name, modules)
+        assert not _within(imported, ("choreo.simulation", "choreo.trajectory", "choreo.safety")), (name, imported)
+
+
+def test_robot_imports_only_the_floor_below_it():
+    """Outside ``robot/`` itself, a robot module imports only the package's base (errors, paths,
+    files, input parsing, the version) and the signal helpers."""
+    modules = _modules()
+    floor = {"choreo", "choreo.errors", "choreo.paths", "choreo.fileio", "choreo.inputs", "choreo.signal"}
+    for name in _robot_modules(modules):
+        outside = {m for m in _choreo_imports(name, modules) if m not in _robot_modules(modules)}
+        assert outside <= floor, (name, sorted(outside - floor))
+
+
+def _calls(path: Path) -> set[str]:
+    """The names of every function ``path`` calls (``f(...)`` and ``x.f(...)`` both give ``f``)."""
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Call):
+            if isinstance(node.func, ast.Name):
+                out.add(node.func.id)
+            elif isinstance(node.func, ast.Attribute):
+                out.add(node.func.attr)
+    return out
+
+
+def _imported_names(path: Path) -> set[str]:
+    """``module.name`` for every ``from module import name`` in ``path``."""
+    return {f"{node.module}.{a.name}" for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+            if isinstance(node, ast.ImportFrom) and node.module for a in node.names}
+
+
+def _defined(path: Path) -> set[str]:
+    """The names of the functions and classes ``path`` defines, at any depth."""
+    kinds = (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)
+    return {n.name for n in ast.walk(ast.parse(path.read_text(encoding="utf-8"))) if isinstance(n, kinds)}
+
+
+def test_the_trainer_builds_eq_9_with_the_losses_module():
+    """Eq. 9 is written once, in :func:`choreo.training.losses.generator_loss`: the trainer calls it
+    and puts no similarity term of its own beside it; the replay buffer's F_t is
+    :func:`~choreo.training.losses.fall_labels`."""
+    modules = _modules()
+    trainer = modules["choreo.training.trainer"]
+    calls = _calls(trainer)
+    assert "generator_loss" in calls
+    assert "similarity_loss" not in calls  # L_sim over whole dances: losses.mean_similarity
+    assert "choreo.training.losses.generator_loss" in _imported_names(trainer)
+    assert "fall_labels" in _calls(modules["choreo.training.replay"])
+    source = trainer.read_text(encoding="utf-8")
+    assert "sim_loss + stab" not in source and "similarity_loss(o[None]" not in source
+
+
+def test_one_timer_and_one_seeding():
+    """The trainer and ``choreo dance`` time their stages with :class:`choreo.runtime.Stopwatch` and
+    seed through :func:`choreo.runtime.seed_everything`; no other module seeds torch or numpy's global RNG."""
+    modules = _modules()
+    for name in ("choreo.training.trainer", "choreo.pipeline"):
+        assert {"choreo.runtime.Stopwatch", "choreo.runtime.seed_everything"} <= _imported_names(modules[name]), name
+        assert not {"_Clock", "_Stopwatch", "configure_torch", "_seed_everything"} & _defined(modules[name]), name
+    for name, path in modules.items():
+        if name != "choreo.runtime":
+            assert not {"manual_seed", "seed", "set_num_threads"} & _calls(path), name
