@@ -235,7 +235,8 @@ def robot_named_in_text(path: Path) -> str | None:
 
     For :func:`choreo.export.read_dance` without a robot; raises OSError if the file cannot be read.
     """
-    head = path.read_text(encoding="utf-8", errors="replace")[:200_000]
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        head = fh.read(200_000)  # the same characters read_text()[:200_000] gave, without reading the rest
     marker = '"robot":"'
     return head.split(marker, 1)[1].split('"', 1)[0] if marker in head else None
 
