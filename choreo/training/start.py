@@ -53,14 +53,15 @@ class BaseChoice:
 
 def legs_as_g_moves(G: Generator, base: np.ndarray, support: np.ndarray, deviation: np.ndarray) -> np.ndarray:
     """Angles (T, J) float64 for a deviation (T, J) from ``base`` treated as G treats its own
-    (:meth:`Generator.place`: low-passed, mapped by ``support``, fitted, clipped), but not faded in."""
+    (:meth:`Generator.place`: faded in from the song's start, low-passed, mapped by ``support``,
+    fitted, clipped)."""
     device = G.smoothed.device
 
     def tensor(a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.asarray(a, dtype=np.float64)).to(device)
 
     with torch.no_grad():
-        return G.place(tensor(deviation)[None], base=tensor(base), support=tensor(support), fade=False)[0].cpu().numpy()
+        return G.place(tensor(deviation)[None], base=tensor(base), support=tensor(support))[0].cpu().numpy()
 
 
 def first_fall(results: list[SimulationResult], names: list[str]) -> str:
@@ -74,7 +75,7 @@ def first_fall(results: list[SimulationResult], names: list[str]) -> str:
 
 class BaseTest:
     """Plays every training dance from one base pose: the legs at the base plus a share of the
-    projected human leg motion (as G moves its own, not faded in), the rest of the body at the base
+    projected human leg motion (as G moves its own, faded in at the song's start), the rest of the body at the base
     plus a share of the human motion; ``stages`` also puts them through the stages after G."""
 
     def __init__(self, robot: Robot, dances: list[TrainingDance], config: TrainConfig, G: Generator,
@@ -114,8 +115,9 @@ def choose_base_pose(robot: Robot, dances: list[TrainingDance], config: TrainCon
 
     ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
     every training dance with its legs at that pose plus ``base_margin`` of the human leg
-    motion (through the support map when ``double_support``, low-passed and fitted as G's is,
-    but not faded in: the start from rest is part of the test; the rest of the body dancing p^H).
+    motion (through the support map when ``double_support``, faded in, low-passed and fitted as G's is;
+    the rest of the body dancing p^H). A start from rest with the legs' full motion (no fade-in) is
+    not what G's dances do, and on OP3 it alone cut the body share to 75 % (DANCE_C_4 fell 0.3 s in).
     A base nearer the human posture lowers the MSE floor; a margin leaves the gate room to open
     (docs/training.md, *The training loop*). If none stands, :func:`search_body_share` lowers the
     motion instead.
