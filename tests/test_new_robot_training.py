@@ -71,6 +71,17 @@ def _swinging_dance(robot: Robot, seconds: float = 6.0, seed: int = 0) -> Traini
     return TrainingDance.validated(f"swing{seed}", features, angles, robot.dof)
 
 
+def _burst_dance(robot: Robot, seconds: float = 8.0) -> TrainingDance:
+    """Both arms swinging 0.3 rad at 1.5 Hz, and 1.6 rad from 3 s to 4.5 s; random music."""
+    t = np.arange(int(seconds * 100)) / 100.0
+    angles = np.tile(robot.stand_pose, (len(t), 1))
+    amplitude = np.where((t > 3.0) & (t < 4.5), 1.6, 0.3)
+    for arm in ("l_shoulder", "r_shoulder"):
+        angles[:, list(robot.joint_names).index(arm)] = amplitude * np.sin(2 * np.pi * 1.5 * t)
+    features = np.random.default_rng(0).normal(size=(len(t), 18)).astype(np.float32)
+    return TrainingDance.validated("burst", features, angles, robot.dof)
+
+
 def _config(**kw) -> TrainConfig:
     base = dict(seed=1, pretrain_epochs=20, epochs=2, windows_per_epoch=4, window_s=2.0, ramp_s=0.5,
                 d_steps=2, d_batch=4, buffer_size=32, threads=1, channels=8, d_hidden=8, base_fractions=(0.5,),
@@ -86,7 +97,7 @@ def heavy(tmp_path_factory) -> Robot:
 
 def test_heavy_arms_alone_topple_the_robot_and_the_search_finds_a_share_that_stands(heavy):
     dance = _swinging_dance(heavy)
-    cfg = _config()
+    cfg = _config(reaction_limit=False)
     G = build_generator(heavy, cfg, [dance], "cpu")
     with Simulator(heavy, nthread=1) as sim:
         legs_still = np.where(leg_mask(heavy), heavy.stand_pose, dance.angles)
@@ -98,15 +109,34 @@ def test_heavy_arms_alone_topple_the_robot_and_the_search_finds_a_share_that_sta
         test = start.BaseTest(heavy, [dance], cfg, G, sim, choice.base, stages=True)
         assert test.stands(choice.body_share, choice.leg_margin)
         assert not test.stands(1.0, cfg.base_margin)
-        off = start.choose_base_pose(heavy, [dance], _config(body_share_search=False), G, sim)
+        off = start.choose_base_pose(heavy, [dance], _config(body_share_search=False, reaction_limit=False), G, sim)
         assert off.body_share == 1.0 and off.fraction == 0.0  # the old rule: the stand pose, full motion
+
+
+def test_the_reaction_limit_holds_the_arms_back_only_where_the_feet_cannot_hold_them(heavy):
+    dance = _burst_dance(heavy)
+    cfg = _config()  # reaction_limit: the default
+    G = build_generator(heavy, cfg, [dance], "cpu")
+    with Simulator(heavy, nthread=1) as sim:
+        choice = start.choose_base_pose(heavy, [dance], cfg, G, sim)
+        assert choice.limit_reaction and choice.body_share == 1.0
+        assert "reaction limit" in choice.note and "burst" in choice.note  # what fell without it
+        limited = start.BaseTest(heavy, [dance], cfg, G, sim, choice.base, stages=True, limit=True)
+        plain = start.BaseTest(heavy, [dance], cfg, G, sim, choice.base, stages=True)
+        assert limited.stands(1.0, cfg.base_margin)
+        assert not plain.stands(1.0, cfg.base_margin) and "at 3." in plain.last  # falls in the burst
+    share, t = limited.stages.last_share, np.arange(dance.frames) / 100.0
+    calm = (t < 2.5) | (t > 5.0)
+    assert share[calm].min() > 0.9  # the slow swing is left as it is
+    assert share[(t > 3.0) & (t < 4.5)].min() < 0.5  # the burst is held back
 
 
 def test_a_new_robot_whose_arms_topple_it_trains_to_stable_epochs(heavy, tmp_path):
     dances = [_swinging_dance(heavy, seed=k) for k in range(2)]
     trainer = Trainer(heavy, dances, tmp_path / "run", config=_config())
     summary = trainer.run()
-    assert 0.0 < summary["body_share"] < 1.0 and summary["start_note"]
+    assert summary["limit_reaction"] and trainer.stabilizer.limit is not None
+    assert summary["body_share"] == 1.0 and "reaction limit" in summary["start_note"]
     assert summary["body_gate_start"] <= summary["body_share"]
     assert trainer.config.pretrain_epochs == 20  # no time limit reached: not shortened
     first = trainer.progress.history[20]

@@ -40,32 +40,18 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from choreo.body.reaction import GRAVITY, ReactionLimit, zmp_of
 from choreo.body.support import COM_REGION, leg_mask, plant_feet, robust_pinv, support_jacobians
 from choreo.motion.trajectory import FPS
 from choreo.robot.kinematics import Kinematics, Placement
 from choreo.robot.model import Robot
 from choreo.signal import exponential_smoother
 
-GRAVITY = 9.81  # m/s^2
-
-def _zmp_of(kin: Kinematics, com: np.ndarray, momentum: np.ndarray, fps: float) -> np.ndarray:
-    """The ZMP (T, 2) m of a CoM path (T, 3) m and the angular momentum about it (T, 3) kg m^2/s."""
-    if len(com) < 3:
-        return com[:, :2].copy()
-    dt = 1.0 / fps
-    acceleration = np.gradient(np.gradient(com, dt, axis=0), dt, axis=0)
-    torque = np.gradient(momentum, dt, axis=0)
-    mass = kin.mass.sum()
-    support = acceleration[:, 2] + GRAVITY
-    x = com[:, 0] - com[:, 2] * acceleration[:, 0] / support - torque[:, 1] / (mass * support)
-    y = com[:, 1] - com[:, 2] * acceleration[:, 1] / support + torque[:, 0] / (mass * support)
-    return np.stack([x, y], axis=1)
-
 
 def _zmp_many(kin: Kinematics, angles: np.ndarray, fps: float,
               placements: Sequence[Placement | None]) -> list[np.ndarray]:
     """The ZMP (T, 2) of ``angles`` (T, J) under each of ``placements`` (one kinematics pass)."""
-    return [_zmp_of(kin, com, momentum, fps) for com, momentum in kin.centroidal(angles, fps, placements)]
+    return [zmp_of(kin, com, momentum, fps) for com, momentum in kin.centroidal(angles, fps, placements)]
 
 
 def _zmp(kin: Kinematics, angles: np.ndarray, fps: float, placement: Placement | None = None) -> np.ndarray:
@@ -158,7 +144,9 @@ class BalanceFilter:
 class DanceStabilizer:
     """The stages a generated dance passes outside G, in order: :func:`choreo.body.support.plant_feet`
     (both soles exactly where ``reference`` has them, the CoM over them) and the
-    :class:`BalanceFilter` (the ZMP kept there while the dance moves).
+    :class:`BalanceFilter` (the ZMP kept there while the dance moves); with ``limit``, both are
+    repeated with the upper body held back where the feet cannot give the floor reaction the
+    dance asks for (:class:`choreo.body.reaction.ReactionLimit`).
 
     Args:
         robot: the robot (its feet named in ``robot.toml``).
@@ -167,22 +155,49 @@ class DanceStabilizer:
         balance: whether to run the ZMP filter.
         plant_stride: frames between the solved ones (``plant_feet``'s ``stride``; 4 matches G's
             25 fps internal rate: the feet stay within 0.2 mm and 0.03 deg of exact on its dances).
+        limit: whether to hold the upper body back where the tip or twist bounds are exceeded.
+        limit_rounds: with ``limit``, how often the factor is refined on the dance it gives.
+
+    Attributes:
+        last_share: with ``limit``, the upper body's factor (T,) in [0, 1] on the last dance applied.
     """
 
     def __init__(self, robot: Robot, reference: np.ndarray, plant: bool = True, balance: bool = True,
-                 plant_stride: int = 4) -> None:
+                 plant_stride: int = 4, limit: bool = False, limit_rounds: int = 2) -> None:
         self.robot = robot
         self.reference = np.asarray(reference, dtype=np.float64).copy()
         self.plant = plant
         self.plant_stride = int(plant_stride)
         self.balance = BalanceFilter(robot, self.reference) if balance else None
+        self.limit = ReactionLimit(robot, self.reference) if limit and leg_mask(robot).any() else None
+        self.limit_rounds = int(limit_rounds)
+        self.last_share: np.ndarray | None = None
 
-    def apply(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
-        """``angles`` (T, J) rad after the stages, inside the joint limits."""
+    def _stages(self, angles: np.ndarray, fps: float) -> np.ndarray:
         out = np.asarray(angles, dtype=np.float64)
         if self.plant:
             out = plant_feet(self.robot, out, self.reference, stride=self.plant_stride)
-        if self.balance is not None:
-            out = self.balance.apply(out, fps)
-        return out
+        return self.balance.apply(out, fps) if self.balance is not None else out
 
+    def apply(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
+        """``angles`` (T, J) rad after the stages, inside the joint limits.
+
+        With ``limit``, both stages run on the dance with its upper body at factor 1, at 0 and at
+        each refined factor (planting the feet again each time: the CoM they keep moves with the
+        arms; planted once, G1 fell on 2 of 8 training dances that stood this way)."""
+        out = self._stages(angles, fps)
+        if self.limit is None or len(out) < 3:
+            return out
+        limit = self.limit
+        share = np.ones(len(out))
+        at_zero = limit.demand(self._stages(limit.scaled(angles, np.zeros(len(out))), fps), fps)
+        at_share = limit.demand(out, fps)
+        for _ in range(self.limit_rounds):
+            new = limit.shares(at_share, at_zero, share, fps)
+            if np.array_equal(new, share):
+                break
+            share = new
+            out = self._stages(limit.scaled(angles, share), fps)
+            at_share = limit.demand(out, fps)
+        self.last_share = share
+        return out

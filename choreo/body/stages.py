@@ -9,7 +9,9 @@ through (it is saved beside G's config in the checkpoint, :mod:`choreo.model.che
 - ``plant_feet``: :func:`choreo.body.support.plant_feet`, both soles exactly where the base pose has
   them and the CoM over them;
 - ``balance_filter``: after it, :class:`choreo.body.balance.BalanceFilter`, the ZMP kept under the feet;
-- ``step_feet``: instead of both, :class:`choreo.body.stepping.Stepper`, the feet stepping where G's go.
+- ``limit_reaction``: with them, :class:`choreo.body.reaction.ReactionLimit`, the upper body held back
+  where the feet cannot give the floor reaction the dance asks for (tip, twist);
+- ``step_feet``: instead of these, :class:`choreo.body.stepping.Stepper`, the feet stepping where G's go.
 
 The built stages have ``apply(angles (T, J)) -> (T, J)``: rad, the robot's J joints in
 ``robot.joint_names`` order, at 100 frames/s, the result inside the joint limits.
@@ -28,7 +30,7 @@ from choreo.body.stepping import TRAINING_STEPS, Stepper
 from choreo.body.support import leg_mask
 from choreo.robot.model import Robot
 
-FLAGS = ("plant_feet", "balance_filter", "step_feet")  # StageConfig's fields, once GeneratorConfig's
+FLAGS = ("plant_feet", "balance_filter", "step_feet", "limit_reaction")  # StageConfig's fields (the first three once GeneratorConfig's)
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,7 @@ class StageConfig:
     plant_feet: bool = False  # choreo.body.support.plant_feet makes the double support exact
     balance_filter: bool = False  # after it, choreo.body.balance.BalanceFilter keeps the ZMP under the feet
     step_feet: bool = False  # instead of both, choreo.body.stepping.Stepper: the feet step where G's go
+    limit_reaction: bool = False  # with planted feet, the upper body held back where they cannot hold it
 
     @classmethod
     def none(cls) -> StageConfig:
@@ -47,7 +50,7 @@ class StageConfig:
     @property
     def any(self) -> bool:
         """Whether any stage acts (then the dances need the robot)."""
-        return self.plant_feet or self.balance_filter or self.step_feet
+        return self.plant_feet or self.balance_filter or self.step_feet or self.limit_reaction
 
     def to_dict(self) -> dict[str, bool]:
         return asdict(self)
@@ -72,7 +75,7 @@ class StageConfig:
 def build_stages(robot: Robot, config: StageConfig, base_pose: np.ndarray, guards: bool = True) -> Any:
     """The stages ``config`` asks for on ``robot`` about ``base_pose`` (J,) rad (G's base pose):
     a :class:`choreo.body.stepping.Stepper` (``step_feet``), else a :class:`choreo.body.balance.DanceStabilizer`
-    (``plant_feet``, ``balance_filter``); None when it asks for none or the robot has no legs.
+    (``plant_feet``, ``balance_filter``, ``limit_reaction``); None when it asks for none or the robot has no legs.
     Either has ``apply(angles (T, J)) -> (T, J)``. ``guards=False`` turns off the stepper's
     generation-time guards (its knee cap and ZMP guard), as training does."""
     if not config.any or not leg_mask(robot).any():
@@ -80,4 +83,5 @@ def build_stages(robot: Robot, config: StageConfig, base_pose: np.ndarray, guard
     base = np.asarray(base_pose, dtype=np.float64)
     if config.step_feet:
         return Stepper(robot, base) if guards else Stepper(robot, base, TRAINING_STEPS)
-    return DanceStabilizer(robot, base, plant=config.plant_feet, balance=config.balance_filter)
+    return DanceStabilizer(robot, base, plant=config.plant_feet, balance=config.balance_filter,
+                           limit=config.limit_reaction)

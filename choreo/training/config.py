@@ -42,6 +42,7 @@ class TrainConfig:
     base_margin: float = 0.5  # the base must stand with this share of the human leg motion on top
     body_share_search: bool = True  # where no base stands with the full motion, bisect the share of it that does
     body_share_steps: int = 4  # bisections of that share (training.start.search_body_share)
+    reaction_limit: bool = True  # that search (and then the stages) hold the upper body back where the feet cannot hold it
     time_limit_s: float = 2700.0  # the training stops after the epoch that passes this (s, 0: none); resumable
     pretrain_time_share: float = 0.35  # pre-training is shortened to at most this share of time_limit_s
     double_support: bool = True  # G's leg motion keeps both soles planted, to first order (choreo.body.support)
@@ -84,19 +85,20 @@ class TrainConfig:
         names = {f.name for f in fields(cls)}
         # saved before these existed: a constant pre-training rate, no gate yield, no rollback, no leg
         # filter, no fade-in, no start bisection, the joint-by-joint clip, no balance filter, feet not planted,
-        # no body share search, no time limit
+        # no body share search, no time limit, no reaction limit
         d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False,
              "leg_smoothing_s": 0.0, "fade_in_s": 0.0, "gate_start_refine_steps": 0, "leg_limit_fit": False,
              "balance_filter": False, "plant_feet": False, "step_feet": False, "body_share_search": False,
-             "time_limit_s": 0.0, **d}
+             "time_limit_s": 0.0, "reaction_limit": False, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
 
-    def stage_config(self) -> StageConfig:
+    def stage_config(self, limit_reaction: bool = False) -> StageConfig:
         """The stages after G this training asks for (:mod:`choreo.body.stages`): the steps, or with
-        ``double_support`` the planted feet and the balance filter."""
+        ``double_support`` the planted feet and the balance filter, and with ``limit_reaction`` (set
+        by the start search, :func:`choreo.training.start.search_body_share`) the reaction limit."""
         planted = self.double_support and not self.step_feet
         return StageConfig(plant_feet=self.plant_feet and planted, balance_filter=self.balance_filter and planted,
-                           step_feet=self.step_feet)
+                           step_feet=self.step_feet, limit_reaction=limit_reaction and planted)
 
     def pretrain_lr_at(self, epoch: int) -> float:
         """The pre-training lr of epoch ``epoch`` (0-based): ``pretrain_lr`` decayed on a half cosine

@@ -73,7 +73,7 @@ def training_summary(progress: Progress, robot: str, dances: list[str], config: 
         "first_stable_elapsed_s": first_stable["elapsed_s"] if first_stable else None,
         "elapsed_s": round(progress.elapsed_s, 3),
         "body_share": progress.body_share, "leg_margin": progress.leg_margin, "start_note": progress.start_note,
-        "stop_reason": progress.stop_reason, "verdict": verdict(progress, best),
+        "limit_reaction": progress.limit_reaction, "stop_reason": progress.stop_reason, "verdict": verdict(progress, best),
         "config": config.to_dict(),
     }
 

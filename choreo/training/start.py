@@ -3,14 +3,17 @@ the gate's first values (when the adversarial phase begins), each the largest Mu
 (docs/training.md, *The training loop*). Angles are rad, (T, J) float64 at 100 frames/s.
 
 A robot whose arms alone topple it when they dance the human's full amplitude (Unitree G1: heavy,
-fast arms) gets a *body share* too: the share of the dancer's motion outside the legs found by
-bisection at which MuJoCo keeps it standing, with the stages after G (the planted feet, the
-balance filter) as G's dances will have them. The gate then starts at that share, and
-:class:`BaseChoice` says what fell above it (measured: which dance, when, why).
+fast arms and a turning waist) gets the stages after G as G's dances will have them (the planted
+feet, the balance filter) and, with ``reaction_limit``, the reaction limit
+(:mod:`choreo.body.reaction`: the upper body held back at the moments the feet cannot hold), and a
+*body share*: the share of the dancer's motion outside the legs, found by bisection, at which
+MuJoCo keeps it standing that way (1 where the reaction limit alone keeps it up). The gate then
+starts at that share, and :class:`BaseChoice` says what fell above it (measured: which dance, when, why).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Callable
@@ -41,14 +44,16 @@ robot is taken to be too weak for the music."""
 class BaseChoice:
     """What :func:`choose_base_pose` found: the base pose (J,) rad at ``fraction`` of the way from the
     stand to the median human posture; the share of the dancer's motion outside the legs
-    (``body_share``) and of the projected leg motion (``leg_margin``) that stood on it; and, when
-    the body share is below 1, ``note``: what fell above it (dance, time, reason), else ''."""
+    (``body_share``) and of the projected leg motion (``leg_margin``) that stood on it; whether
+    the stages need the reaction limit (``limit_reaction``); and, when the body share is below 1,
+    ``note``: what fell above it (dance, time, reason), else ''."""
 
     fraction: float
     base: np.ndarray
     body_share: float
     leg_margin: float
     note: str = ""
+    limit_reaction: bool = False
 
 
 def legs_as_g_moves(G: Generator, base: np.ndarray, support: np.ndarray, deviation: np.ndarray) -> np.ndarray:
@@ -76,14 +81,15 @@ def first_fall(results: list[SimulationResult], names: list[str]) -> str:
 class BaseTest:
     """Plays every training dance from one base pose: the legs at the base plus a share of the
     projected human leg motion (as G moves its own, faded in at the song's start), the rest of the body at the base
-    plus a share of the human motion; ``stages`` also puts them through the stages after G."""
+    plus a share of the human motion; ``stages`` also puts them through the stages after G (with
+    the reaction limit if ``limit``)."""
 
     def __init__(self, robot: Robot, dances: list[TrainingDance], config: TrainConfig, G: Generator,
-                 simulator: Simulator, base: np.ndarray, stages: bool) -> None:
+                 simulator: Simulator, base: np.ndarray, stages: bool, limit: bool = False) -> None:
         self.robot, self.dances, self.G, self.simulator = robot, dances, G, simulator
         self.base, self.legs = base, leg_mask(robot)
         self.support = support_projector(robot, base) if config.double_support else np.eye(robot.dof)
-        self.stages = build_stages(robot, config.stage_config(), base, guards=False) if stages else None
+        self.stages = build_stages(robot, config.stage_config(limit), base, guards=False) if stages else None
         self.last = ""  # the last test's first fall in words ('' if everything stood)
 
     def dance(self, human: np.ndarray, body: float, legs: float) -> np.ndarray:
@@ -124,6 +130,7 @@ def choose_base_pose(robot: Robot, dances: list[TrainingDance], config: TrainCon
     """
     median = np.median(np.concatenate([d.angles for d in dances], axis=0), axis=0)
     margin = config.base_margin
+    fell = ""
     for s in sorted(config.base_fractions, reverse=True):
         base = base_at(robot, median, s, config)
         test = BaseTest(robot, dances, config, G, simulator, base, stages=False)
@@ -131,9 +138,15 @@ def choose_base_pose(robot: Robot, dances: list[TrainingDance], config: TrainCon
             test.support = np.eye(robot.dof)
         if test.stands(1.0, margin):
             return BaseChoice(float(s), base, 1.0, margin)
+        fell = fell or test.last
     if not config.body_share_search:
         return BaseChoice(0.0, robot.stand_pose.astype(np.float64).copy(), 1.0, margin)
-    return search_body_share(robot, dances, config, G, simulator, median)
+    choice = search_body_share(robot, dances, config, G, simulator, median)
+    if not choice.limit_reaction:
+        return choice
+    note = (f"the dancer's full motion falls on every base ({fell}): the stages hold the upper body back "
+            "where the feet cannot hold it (the reaction limit)")
+    return dataclasses.replace(choice, note=note + (f"; {choice.note}" if choice.note else ""))
 
 
 def search_body_share(robot: Robot, dances: list[TrainingDance], config: TrainConfig, G: Generator,
@@ -141,11 +154,12 @@ def search_body_share(robot: Robot, dances: list[TrainingDance], config: TrainCo
     """The base pose and the largest share k of the motion that stands on it, for a robot that falls
     with the full body motion on every base: k (the body share; the leg margin ``k * base_margin``)
     is bisected ``body_share_steps`` times in (0, 1] on the stand's base (``s = 0``), the dances
-    put through the stages after G as G's will be; then the largest of ``base_fractions`` that stands
-    at that k is the base. k is ``MIN_BODY_SHARE`` (and the note says so) if even that falls."""
-    margin = config.base_margin
+    put through the stages after G as G's will be (with the reaction limit if ``reaction_limit``);
+    then the largest of ``base_fractions`` that stands at that k is the base. k is
+    ``MIN_BODY_SHARE`` (and the note says so) if even that falls."""
+    margin, limit = config.base_margin, config.reaction_limit
     stand_base = base_at(robot, median, 0.0, config)
-    test = BaseTest(robot, dances, config, G, simulator, stand_base, stages=True)
+    test = BaseTest(robot, dances, config, G, simulator, stand_base, stages=True, limit=limit)
     low, high, fell_at = 0.0, 1.0, (1.0, "")
     if test.stands(1.0, margin):  # the stages alone keep it standing
         low = 1.0
@@ -160,15 +174,15 @@ def search_body_share(robot: Robot, dances: list[TrainingDance], config: TrainCo
         if not test.stands(low, margin * low):
             note = (f"too weak for the music: with {100 * low:.0f} % of the dancer's motion it still falls: "
                     f"{test.last}")
-            return BaseChoice(0.0, stand_base, low, margin * low, note)
+            return BaseChoice(0.0, stand_base, low, margin * low, note, limit)
     note = "" if low == 1.0 else (
         f"too weak for the dancer's full motion: stands with {100 * low:.0f} % of it outside the legs "
         f"(legs {100 * margin * low:.0f} %); at {100 * fell_at[0]:.0f} % {fell_at[1]}")
     for s in sorted((f for f in config.base_fractions if f > 0), reverse=True):
         base = base_at(robot, median, s, config)
-        if BaseTest(robot, dances, config, G, simulator, base, stages=True).stands(low, margin * low):
-            return BaseChoice(float(s), base, low, margin * low, note)
-    return BaseChoice(0.0, stand_base, low, margin * low, note)
+        if BaseTest(robot, dances, config, G, simulator, base, stages=True, limit=limit).stands(low, margin * low):
+            return BaseChoice(float(s), base, low, margin * low, note, limit)
+    return BaseChoice(0.0, stand_base, low, margin * low, note, limit)
 
 
 def set_gate(G: Generator, legs: np.ndarray, body: float, leg_share: float) -> None:

@@ -90,6 +90,8 @@ class Progress:
     body_share: float = field(default=1.0, metadata=_kept(float, optional=True))
     leg_margin: float | None = field(default=None, metadata=_kept(optional=True))
     start_note: str = field(default="", metadata=_kept(str, optional=True))  # why the body share is below 1
+    # whether the stages after G hold the upper body back where the feet cannot (choreo.body.reaction)
+    limit_reaction: bool = field(default=False, metadata=_kept(bool, optional=True))
     stop_reason: str = field(default="", metadata=_kept(str, optional=True))  # why the training stopped early
     leg_gate_start: float | None = field(default=None, metadata=_kept(optional=True))
     body_gate_start: float | None = field(default=None, metadata=_kept(optional=True))

@@ -105,7 +105,6 @@ class Trainer:
         self.beta = BetaRule(cfg.omega, cfg.delta, cfg.epsilon)
         self.stand = robot.stand_pose.astype(np.float64)
         self.legs = leg_mask(robot)
-        self.stages = cfg.stage_config()  # saved beside G in the checkpoint
         self.G = build_generator(robot, cfg, dances, self.device)
         self.D = build_discriminator(robot, cfg, self.device)
         self.opt = Optimizers.build(self.G, self.D, cfg)
@@ -118,6 +117,7 @@ class Trainer:
             self.progress = state.restore(self, saved)
         else:
             self._start_at_base_pose()
+        self.stages = cfg.stage_config(self.progress.limit_reaction)  # as the start search left it; saved beside G
         self.base = self.G.base_pose.detach().cpu().numpy().astype(np.float64)
         self.stabilizer = build_stages(robot, self.stages, self.base, guards=False)
         self.saved_epochs = self.done_epochs
@@ -131,6 +131,7 @@ class Trainer:
         progress.base_fraction, progress.body_share, progress.leg_margin = choice.fraction, choice.body_share, \
             choice.leg_margin
         progress.start_note = choice.note
+        progress.limit_reaction = choice.limit_reaction
         progress.elapsed_s += time.perf_counter() - begin  # the search is part of the training's time
         self.G.set_base_pose(choice.base)
         if self.config.double_support and not self.config.step_feet:

@@ -9,7 +9,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from choreo.body.balance import GRAVITY, _zmp, _zmp_many
+from choreo.body.balance import _zmp, _zmp_many
+from choreo.body.reaction import GRAVITY
 from choreo.body.stepping.config import StepConfig
 from choreo.body.stepping.feedforward import servo_feedforward
 from choreo.body.stepping.feet import FootGeometry, relative_feet
