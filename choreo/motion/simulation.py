@@ -196,7 +196,7 @@ class _FallCriteria:
             return None, None
         k = int(np.argmax(fallen))
         if low[k]:
-            why = f"torso height {height[k]:.3f} m below {self.min_height:.3f} m"
+            why = f"torso height {height[k]:.4f} m below {self.min_height:.4f} m"
         elif tilted[k]:
             why = f"torso tilted {_degrees(cos_tilt[k]):.0f} deg"
         else:

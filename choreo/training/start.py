@@ -56,17 +56,18 @@ class BaseChoice:
     limit_reaction: bool = False
 
 
-def legs_as_g_moves(G: Generator, base: np.ndarray, support: np.ndarray, deviation: np.ndarray) -> np.ndarray:
+def legs_as_g_moves(G: Generator, base: np.ndarray, support: np.ndarray, deviation: np.ndarray,
+                    fade: bool = True) -> np.ndarray:
     """Angles (T, J) float64 for a deviation (T, J) from ``base`` treated as G treats its own
-    (:meth:`Generator.place`: faded in from the song's start, low-passed, mapped by ``support``,
-    fitted, clipped)."""
+    (:meth:`Generator.place`: faded in from the song's start unless ``fade`` is False, low-passed,
+    mapped by ``support``, fitted, clipped)."""
     device = G.smoothed.device
 
     def tensor(a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.asarray(a, dtype=np.float64)).to(device)
 
     with torch.no_grad():
-        return G.place(tensor(deviation)[None], base=tensor(base), support=tensor(support))[0].cpu().numpy()
+        return G.place(tensor(deviation)[None], base=tensor(base), support=tensor(support), fade=fade)[0].cpu().numpy()
 
 
 def first_fall(results: list[SimulationResult], names: list[str]) -> str:
@@ -80,14 +81,16 @@ def first_fall(results: list[SimulationResult], names: list[str]) -> str:
 
 class BaseTest:
     """Plays every training dance from one base pose: the legs at the base plus a share of the
-    projected human leg motion (as G moves its own, faded in at the song's start), the rest of the body at the base
-    plus a share of the human motion; ``stages`` also puts them through the stages after G (with
-    the reaction limit if ``limit``)."""
+    projected human leg motion (as G moves its own; faded in at the song's start as G's are unless
+    ``fade`` is False, the stricter test), the rest of the body at the base plus a share of the
+    human motion; ``stages`` also puts them through the stages after G (with the reaction limit if
+    ``limit``)."""
 
     def __init__(self, robot: Robot, dances: list[TrainingDance], config: TrainConfig, G: Generator,
-                 simulator: Simulator, base: np.ndarray, stages: bool, limit: bool = False) -> None:
+                 simulator: Simulator, base: np.ndarray, stages: bool, limit: bool = False,
+                 fade: bool = True) -> None:
         self.robot, self.dances, self.G, self.simulator = robot, dances, G, simulator
-        self.base, self.legs = base, leg_mask(robot)
+        self.base, self.legs, self.fade = base, leg_mask(robot), fade
         self.support = support_projector(robot, base) if config.double_support else np.eye(robot.dof)
         self.stages = build_stages(robot, config.stage_config(limit), base, guards=False) if stages else None
         self.last = ""  # the last test's first fall in words ('' if everything stood)
@@ -96,7 +99,8 @@ class BaseTest:
         """One dance (T, J) rad for the human dance ``human`` (T, J) at the shares ``body`` and ``legs``."""
         deviation = human - self.base
         rest = human if body == 1.0 else np.clip(self.base + body * deviation, self.robot.lower, self.robot.upper)
-        angles = np.where(self.legs, legs_as_g_moves(self.G, self.base, self.support, legs * deviation), rest)
+        angles = np.where(self.legs, legs_as_g_moves(self.G, self.base, self.support, legs * deviation, self.fade),
+                          rest)
         return self.stages.apply(angles) if self.stages is not None else angles
 
     def stands(self, body: float, legs: float) -> bool:
@@ -121,9 +125,11 @@ def choose_base_pose(robot: Robot, dances: list[TrainingDance], config: TrainCon
 
     ``s`` is the largest of ``base_fractions`` for which MuJoCo keeps the robot standing through
     every training dance with its legs at that pose plus ``base_margin`` of the human leg
-    motion (through the support map when ``double_support``, faded in, low-passed and fitted as G's is;
-    the rest of the body dancing p^H). A start from rest with the legs' full motion (no fade-in) is
-    not what G's dances do, and on OP3 it alone cut the body share to 75 % (DANCE_C_4 fell 0.3 s in).
+    motion (through the support map when ``double_support``, low-passed and fitted as G's is;
+    the rest of the body dancing p^H), first not faded in (stricter than G's dances: on NAO a base
+    that passed only faded in, ``s = 1``, let G's own dances fall where ``s = 0.75``'s stood), then,
+    if no base passes that, faded in as G's are (a start from rest with the legs' full motion alone
+    fails OP3 on every base: DANCE_C_4 falls 0.3 s in; faded in it stands at ``s = 1``).
     A base nearer the human posture lowers the MSE floor; a margin leaves the gate room to open
     (docs/training.md, *The training loop*). If none stands, :func:`search_body_share` lowers the
     motion instead.
@@ -131,14 +137,14 @@ def choose_base_pose(robot: Robot, dances: list[TrainingDance], config: TrainCon
     median = np.median(np.concatenate([d.angles for d in dances], axis=0), axis=0)
     margin = config.base_margin
     fell = ""
-    for s in sorted(config.base_fractions, reverse=True):
+    for fade, s in itertools.product((False, True), sorted(config.base_fractions, reverse=True)):
         base = base_at(robot, median, s, config)
-        test = BaseTest(robot, dances, config, G, simulator, base, stages=False)
+        test = BaseTest(robot, dances, config, G, simulator, base, stages=False, fade=fade)
         if margin <= 0:  # no leg motion: no map needed
             test.support = np.eye(robot.dof)
         if test.stands(1.0, margin):
             return BaseChoice(float(s), base, 1.0, margin)
-        fell = fell or test.last
+        fell = test.last if fade and not fell else fell
     if not config.body_share_search:
         return BaseChoice(0.0, robot.stand_pose.astype(np.float64).copy(), 1.0, margin)
     choice = search_body_share(robot, dances, config, G, simulator, median)
