@@ -7,6 +7,7 @@ import shutil
 import warnings
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import mujoco
 import numpy as np
@@ -352,3 +353,42 @@ def test_prepare_aligned_pairs_and_skips_bad_sequences(shared, tmp_path):
     shutil.rmtree(broken)
     with pytest.raises(ChoreoError):
         prepare(tmp_path / "empty_nothing", "nao", tmp_path / "p2")
+
+
+# --- a robot without real joint limits (MuJoCo Menagerie's OP3: +-pi on every joint) -----------------
+def test_joints_without_real_limits_keep_a_dancers_reach(nao):
+    from choreo.retarget.retargeter import FULL_TURN_REACH, dance_limits
+
+    np.testing.assert_array_equal(np.stack(dance_limits(nao)), np.stack([nao.lower, nao.upper]))  # real limits kept
+    knee, shoulder = nao.joint_names.index("LKneePitch"), nao.joint_names.index("LShoulderPitch")
+    wide = SimpleNamespace(lower=nao.lower.copy(), upper=nao.upper.copy(), stand_pose=nao.stand_pose,
+                           joint_names=nao.joint_names, chains=nao.chains)  # what dance_limits reads
+    wide.lower[[knee, shoulder]], wide.upper[[knee, shoulder]] = -np.pi, np.pi
+    lower, upper = dance_limits(wide)
+    stand = np.clip(nao.stand_pose, wide.lower, wide.upper)
+    assert upper[knee] == pytest.approx(min(np.pi, stand[knee] + FULL_TURN_REACH["legs"]))
+    assert lower[shoulder] == pytest.approx(max(-np.pi, stand[shoulder] - FULL_TURN_REACH["rest"]))
+    others = np.setdiff1d(np.arange(nao.dof), [knee, shoulder])
+    np.testing.assert_array_equal(lower[others], nao.lower[others])
+
+
+def test_a_robot_without_joint_limits_dances_both_legs_the_same_way_up(shared, tmp_path, monkeypatch):
+    from choreo.importer.build import import_robot
+    from choreo.motion.simulation import hold_pose
+
+    source = shared / "reference" / "robots" / "op3" / "mujoco_menagerie_robotis_op3" / "op3_loadable.xml"
+    if not source.is_file():
+        pytest.skip("shared OP3 missing")
+    monkeypatch.setenv("CHOREO_HOME", str(tmp_path))
+    import_robot(source, name="op3", hold_pose=hold_pose)
+    op3 = load_robot("op3")
+    assert np.all(op3.upper - op3.lower >= 2 * np.pi - 1e-3)  # the description has no limits
+    full = load_tang(shared / "reference" / "dance" / "tang2018" / "DANCE_C_4")
+    clip = HumanMotion(full.positions[:2000], full.start_s, full.audio_path, full.source, full.estimated, full.metadata)
+    angles = Retargeter(op3).solve(clip)
+    legs = [op3.joint_names.index(n) for n in op3.joint_names if n[2:5] in ("hip", "kne", "ank")]
+    off = np.abs(np.median(angles[:, legs], axis=0) - op3.stand_pose[legs])
+    assert off.max() < 0.5, off.round(2)  # no leg dances turned over (the old solve: hip yaw -pi, ankles pi)
+    errors = {e.segment: e.mean_deg for e in limb_errors(Retargeter(op3), clip, angles)}
+    for part in ("thigh", "shin", "foot"):  # the two legs fit alike: neither is turned over
+        assert errors[f"left_{part}"] < 1.5 * errors[f"right_{part}"] + 2.0, errors

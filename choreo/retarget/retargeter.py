@@ -44,6 +44,12 @@ solver would otherwise spend on mimicking toe-out (NAO rolled its ankles by 0.42
 Tang dances). A robot stands only on a flat sole, so the sole's normal is asked to stay vertical;
 the foot segment's lower weight still lets the foot pitch where the dancer rises on the toes."""
 SOLE_LENGTH_M = 0.05
+RETARGET_VERSION = 2
+"""Changes when the retargeter gives other angles for the same inputs (2: :func:`dance_limits`);
+part of the prepared-data cache's key (:func:`choreo.training.data.prepared_cache_dir`)."""
+FULL_TURN_REACH = {"legs": 0.75 * np.pi, "rest": 0.9 * np.pi}
+"""rad from the stand pose a joint without real limits may turn (:func:`dance_limits`): a leg joint
+no more than a deep knee bend (135 deg), so a leg cannot turn over (half a turn); a shoulder reaches overhead."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +97,7 @@ class Retargeter:
                 "left_upper_arm = [shoulder_body, elbow_body] (segments: " + ", ".join(SEGMENTS) + ")"
             )
         self.mapping = mapping
+        self.lower, self.upper = dance_limits(robot)  # (J,) rad: the robot's, or a dancer's reach
         points = [p for pair in mapping.values() for p in pair]
         weights = {s: self.options.segment_weights.get(s, DEFAULT_WEIGHTS.get(s.split("_", 1)[-1], 1.0))
                    for s in (*SEGMENTS, *SOLE_SEGMENTS)}
@@ -240,7 +247,7 @@ class Retargeter:
         robot = self.robot
         frames = next(iter(targets.values())).shape[0]
         rng = np.random.default_rng(0)
-        seeds = np.vstack([stand, rng.uniform(robot.lower, robot.upper, size=(opts.restarts - 1, robot.dof))])
+        seeds = np.vstack([stand, rng.uniform(self.lower, self.upper, size=(opts.restarts - 1, robot.dof))])
         count = seeds.shape[0]
         tiled = {s: np.tile(v, (count, 1)) for s, v in targets.items()}
         solved = self._iterate(np.repeat(seeds, frames, axis=0), tiled, opts.restart_iterations, 0.0, 0.0)
@@ -258,7 +265,7 @@ class Retargeter:
     def _iterate(self, angles: np.ndarray, targets: dict[str, np.ndarray], iterations: int,
                  lambda_vel: float, lambda_acc: float) -> np.ndarray:
         opts = self.options
-        lower, upper = self.robot.lower, self.robot.upper
+        lower, upper = self.lower, self.upper
         stand = np.clip(self.robot.stand_pose, lower, upper)
         angles = np.clip(angles, lower, upper)
         diagonals = temporal_diagonals(angles.shape[0], lambda_vel, lambda_acc)
@@ -391,6 +398,22 @@ def blend_from(start: np.ndarray, angles: np.ndarray, frames: int) -> np.ndarray
     out = angles.copy()
     out[:frames] = start * (1 - w) + angles[:frames] * w
     return out
+
+
+def dance_limits(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """The limits (J,), (J,) rad the retargeter keeps to: the robot's, except on a joint whose limits
+    span a full turn or more. Such a joint has no real limit (MuJoCo Menagerie's OP3: +-pi on every
+    joint), and there a solve can turn a limb over into a branch that points its segments the same
+    way: OP3's left leg danced with its hip yaw at -pi and both ankles near pi (its limb errors
+    larger than from the stand pose alone, its MSE floor 0.14 rad^2). Those joints keep within
+    :data:`FULL_TURN_REACH` of the stand pose (the legs' entry), the most a dancer's joint turns."""
+    lower, upper = robot.lower.astype(np.float64), robot.upper.astype(np.float64)
+    stand = np.clip(robot.stand_pose, lower, upper)
+    full = (upper - lower) >= 2 * np.pi - 1e-3
+    legs = {n for chain in ("left_leg", "right_leg") for n in robot.chains.get(chain, ())}
+    reach = np.array([FULL_TURN_REACH["legs" if n in legs else "rest"] for n in robot.joint_names])
+    return (np.where(full, np.maximum(lower, stand - reach), lower),
+            np.where(full, np.minimum(upper, stand + reach), upper))
 
 
 def retarget(human: HumanMotion, robot: Robot, options: RetargetOptions | None = None) -> Trajectory:

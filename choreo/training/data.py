@@ -115,9 +115,12 @@ def is_prepared(path: Path) -> bool:
 
 
 def prepared_cache_dir(path: Path, robot: Any) -> Path:
-    """Where a raw dataset ``path`` is prepared for ``robot`` in the cache (keyed by path and file times)."""
+    """Where a raw dataset ``path`` is prepared for ``robot`` in the cache (keyed by path, file times,
+    the robot's ``robot.toml`` and the retargeter's version)."""
+    from choreo.retarget.retargeter import RETARGET_VERSION
+
     path = Path(path).resolve()
-    h = hashlib.sha256(str(path).encode())
+    h = hashlib.sha256(f"{path}|retarget {RETARGET_VERSION}".encode())
     for f in sorted(path.rglob("*")):
         if f.is_file():
             st = f.stat()
