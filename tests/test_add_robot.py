@@ -218,6 +218,9 @@ def test_op3_mjcf_figures_kept(imported, home):
     assert knee["effort"] == pytest.approx(5.0)  # actuator forcerange
     assert knee["lower"] == pytest.approx(-3.141592)  # no joint range: actuator ctrlrange
     assert knee["velocity"] == pytest.approx(4.0)  # no velocity anywhere: the documented default
+    full_turn = [w for w in imported["op3"].warnings if "full circle" in w]
+    assert len(full_turn) == 1 and "14 more" in full_turn[0] and "robot.toml" in full_turn[0]  # all 20, and what to set
+    assert not any("full circle" in w for w in imported["nao_nomesh"].warnings)  # real limits: no such warning
     model = mujoco.MjModel.from_xml_path(str(home / "robots" / "op3" / "robot.xml"))
     j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "l_knee")
     assert model.dof_damping[model.jnt_dofadr[j]] == pytest.approx(1.084)  # menagerie's joint dynamics kept

@@ -109,6 +109,11 @@ def joint_specs(joints: list[SourceJoint], mass_kg: float, com_height_m: float,
         log.warn(f"joints {name_list(no_limits)} have no position limits: set to [-pi, pi]")
     if from_ctrl:
         log.decide(f"position limits of {name_list(from_ctrl)} taken from their actuators' ctrlrange")
+    full_turn = [s.name for s in specs if s.upper - s.lower >= 2 * math.pi - 1e-3]
+    if full_turn:
+        log.warn(f"joints {name_list(full_turn)} may turn a full circle, no real limit: retargeting keeps them "
+                 "within a dancer's reach of the stand pose, and the exports' limit checks cannot protect them; "
+                 "set their real limits as lower/upper in robot.toml [[joints]]")
     if velocity_fix:
         log.warn(f"joints {name_list(velocity_fix)} have no usable velocity limit (missing or placeholder): "
                  f"set to {DEFAULT_VELOCITY} rad/s")
