@@ -14,7 +14,6 @@ from choreo.body.balance import DanceStabilizer
 from choreo.body.reaction import GRAVITY, TWIST_SHARE, ReactionLimit
 from choreo.motion.simulation import Simulator
 from choreo.robot.geometry import support_polygon
-from choreo.robot.kinematics import Kinematics
 
 
 @pytest.fixture(scope="module")
@@ -73,8 +72,8 @@ def test_a_dance_within_the_bounds_is_left_as_it_is(heavy):
 
 def test_the_bounds_come_from_the_soles_the_mass_and_the_floor(heavy):
     limit = ReactionLimit(heavy, heavy.stand_pose)
-    kin = Kinematics(heavy, heavy.stand_pose)
-    polygon = support_polygon(heavy.mj_model, kin.update(heavy.stand_pose), list(kin.feet))
+    stand = heavy.stand_data
+    polygon = support_polygon(heavy.mj_model, stand, [heavy.mj_model.body(f).id for f in ("l_foot", "r_foot")])
     low, high = polygon.min(axis=0), polygon.max(axis=0)
     assert np.all(limit.centre - limit.half_extent > low) and np.all(limit.centre + limit.half_extent < high)
     mass = float(heavy.mj_model.body_subtreemass[0])
@@ -85,6 +84,14 @@ def test_the_bounds_come_from_the_soles_the_mass_and_the_floor(heavy):
         assert ReactionLimit(heavy, heavy.stand_pose).twist_nm == pytest.approx(2.0 * limit.twist_nm)
     finally:
         heavy.mj_model.geom_friction[:] = friction
+
+
+def test_the_soles_are_found_at_a_base_whose_feet_are_not_flat(heavy):
+    bent = heavy.stand_pose.copy()
+    bent[heavy.joint_names.index("l_hip")] += 0.2  # the left leg swung: its sole tilts off the floor
+    limit = ReactionLimit(heavy, bent)
+    assert limit.twist_nm > 0.5 * ReactionLimit(heavy, heavy.stand_pose).twist_nm  # both feet still count
+    assert np.all(np.isfinite(limit.demand(np.repeat(bent[None], 50, axis=0))))
 
 
 def test_the_factor_is_the_largest_within_bounds_held_around_the_peak(heavy):

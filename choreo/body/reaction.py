@@ -24,8 +24,8 @@ within bounds (linear in ``k`` between the dance and its upper body at the base)
 hold instead of the whole dance being scaled down. :class:`choreo.body.balance.DanceStabilizer`
 iterates it with the planted feet and the balance filter.
 
-Every bound comes from the model: the soles' polygon (:func:`choreo.robot.geometry.support_polygon`
-at the reference pose), the robot's mass, the floor's friction. Angles are the robot's J joints
+Every bound comes from the model: the soles' polygon (:func:`placed_soles`: the flat soles of the
+stand pose where the reference pose puts the feet), the robot's mass, the floor's friction. Angles are the robot's J joints
 (``robot.joint_names`` order), rad, at ``fps`` frames/s; positions in m in the frame of
 ``robot.data_at(reference)``.
 """
@@ -38,7 +38,7 @@ from scipy.ndimage import minimum_filter1d
 
 from choreo.body.support import leg_mask
 from choreo.motion.trajectory import FPS
-from choreo.robot.geometry import support_polygon
+from choreo.robot.geometry import convex_hull, sole_points
 from choreo.robot.kinematics import Kinematics
 from choreo.robot.model import Robot
 from choreo.robot.scene import FLOOR_NAME
@@ -74,6 +74,24 @@ SMOOTH_S = 0.08
 """The factor's Gaussian smoothing (sigma, s)."""
 
 
+MAX_DEMAND = 1e3
+"""The largest demand a frame is given (where the ZMP is undefined, it would be infinite)."""
+
+
+def placed_soles(robot: Robot, reference: np.ndarray) -> np.ndarray:
+    """The support polygon (K, 2) m of both soles as the stand pose has them (flat, :func:`sole_points`),
+    carried by each foot to where ``reference`` (J,) puts it (``robot.data_at``: the robot upright on
+    the floor, the frame of the ZMP). At a base pose whose feet are not both flat, the lowest points
+    alone would be one foot's edge."""
+    m, stand, placed = robot.mj_model, robot.stand_data, robot.data_at(reference)
+    points = []
+    for name in (robot.config.left_foot, robot.config.right_foot):
+        body = m.body(name).id
+        local = (sole_points(m, stand, [body]) - stand.xpos[body]) @ stand.xmat[body].reshape(3, 3)
+        points.append((local @ placed.xmat[body].reshape(3, 3).T + placed.xpos[body])[:, :2])
+    return convex_hull(np.vstack(points))
+
+
 def _floor_friction(robot: Robot) -> float:
     """The floor's sliding friction coefficient (MuJoCo takes the larger of two geoms', so the least a contact has)."""
     m = robot.mj_model
@@ -102,13 +120,13 @@ class ReactionLimit:
         self.reference = np.asarray(reference, dtype=np.float64).copy()
         self.upper = ~leg_mask(robot)
         self._kinematics = kin = Kinematics(robot, self.reference)
-        polygon = support_polygon(robot.mj_model, kin.update(self.reference), list(kin.feet))
+        polygon = placed_soles(robot, self.reference)
         still = np.repeat(self.reference[None], 5, axis=0)
         com, momentum = kin.centroidal(still, FPS)[0]
         self.centre = zmp_of(kin, com, momentum, FPS)[2]
         low, high = polygon.min(axis=0), polygon.max(axis=0)
         self.half_extent = tip_share * np.maximum(np.minimum(self.centre - low, high - self.centre), 1e-4)
-        spread = 0.5 * float(high[1] - low[1])  # the feet's distance from the middle between them
+        spread = max(0.5 * float(high[1] - low[1]), 1e-3)  # the feet's distance from the middle between them
         self.twist_nm = twist_share * _floor_friction(robot) * float(kin.mass.sum()) * GRAVITY * spread
 
     def demand(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
@@ -118,7 +136,9 @@ class ReactionLimit:
         com, momentum = self._kinematics.centroidal(angles, fps)[0]
         tip = (zmp_of(self._kinematics, com, momentum, fps) - self.centre) / self.half_extent
         twist = np.gradient(momentum[:, 2], 1.0 / fps) if len(angles) > 1 else np.zeros(len(angles))
-        return np.column_stack([tip, twist / self.twist_nm])
+        demand = np.column_stack([tip, twist / self.twist_nm])
+        # where the CoM falls at g the ZMP is undefined (infinite): a demand no factor meets, but finite
+        return np.nan_to_num(np.clip(demand, -MAX_DEMAND, MAX_DEMAND), nan=MAX_DEMAND)
 
     def scaled(self, angles: np.ndarray, share: np.ndarray) -> np.ndarray:
         """``angles`` (T, J) with the upper body's deviation from the reference times ``share`` (T,)."""

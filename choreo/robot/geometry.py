@@ -36,17 +36,26 @@ def to_body_frame(d: mujoco.MjData, body: int, point: np.ndarray) -> np.ndarray:
     return d.xmat[body].reshape(3, 3).T @ (np.asarray(point) - d.xpos[body])
 
 
-def support_polygon(m: mujoco.MjModel, d: mujoco.MjData, foot_bodies: list[int]) -> np.ndarray:
-    """Vertices (K, 2) of the convex hull of the feet's geometry within 3 mm of their lowest point."""
+def sole_points(m: mujoco.MjModel, d: mujoco.MjData, foot_bodies: list[int]) -> np.ndarray:
+    """World points (K, 3) of the feet's collision geometry (any geometry if none) within 3 mm of
+    their lowest point: the soles, where the feet are flat in ``d``."""
     pts = body_points(m, d, foot_bodies, collision_only=True)
     if pts.size == 0:
         pts = body_points(m, d, foot_bodies)
-    sole = pts[pts[:, 2] <= pts[:, 2].min() + _SOLE_TOLERANCE_M][:, :2]
+    return pts[pts[:, 2] <= pts[:, 2].min() + _SOLE_TOLERANCE_M]
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """The vertices (K, 2) of the convex hull of ``points`` (N, 2) (the points if they span no area)."""
     try:
-        hull = ConvexHull(sole)
-        return sole[hull.vertices]
+        return points[ConvexHull(points).vertices]
     except (QhullError, ValueError):
-        return sole
+        return points
+
+
+def support_polygon(m: mujoco.MjModel, d: mujoco.MjData, foot_bodies: list[int]) -> np.ndarray:
+    """Vertices (K, 2) of the convex hull of the feet's geometry within 3 mm of their lowest point."""
+    return convex_hull(sole_points(m, d, foot_bodies)[:, :2])
 
 
 def polygon_margin(point: np.ndarray, polygon: np.ndarray) -> float:
