@@ -121,6 +121,7 @@ def test_the_reaction_limit_holds_the_arms_back_only_where_the_feet_cannot_hold_
         choice = start.choose_base_pose(heavy, [dance], cfg, G, sim)
         assert choice.limit_reaction and choice.body_share == 1.0
         assert "reaction limit" in choice.note and "burst" in choice.note  # what fell without it
+        assert "% of the motion outside the legs on average" in choice.note and "twist" in choice.note
         limited = start.BaseTest(heavy, [dance], cfg, G, sim, choice.base, stages=True, limit=True)
         plain = start.BaseTest(heavy, [dance], cfg, G, sim, choice.base, stages=True)
         assert limited.stands(1.0, cfg.base_margin)

@@ -160,6 +160,8 @@ class DanceStabilizer:
 
     Attributes:
         last_share: with ``limit``, the upper body's factor (T,) in [0, 1] on the last dance applied.
+        last_over: with ``limit``, how many of its frames asked more than the bounds before it was held
+            back: (tip, twist) (:class:`choreo.body.reaction.ReactionLimit`).
     """
 
     def __init__(self, robot: Robot, reference: np.ndarray, plant: bool = True, balance: bool = True,
@@ -172,6 +174,7 @@ class DanceStabilizer:
         self.limit = ReactionLimit(robot, self.reference) if limit and leg_mask(robot).any() else None
         self.limit_rounds = int(limit_rounds)
         self.last_share: np.ndarray | None = None
+        self.last_over = (0, 0)
 
     def _stages(self, angles: np.ndarray, fps: float) -> np.ndarray:
         out = np.asarray(angles, dtype=np.float64)
@@ -192,6 +195,7 @@ class DanceStabilizer:
         share = np.ones(len(out))
         at_zero = limit.demand(self._stages(limit.scaled(angles, np.zeros(len(out))), fps), fps)
         at_share = limit.demand(out, fps)
+        self.last_over = (int((np.linalg.norm(at_share[:, :2], axis=1) > 1).sum()), int((np.abs(at_share[:, 2]) > 1).sum()))
         for _ in range(self.limit_rounds):
             new = limit.shares(at_share, at_zero, share, fps)
             if np.array_equal(new, share):

@@ -54,6 +54,7 @@ class BaseChoice:
     leg_margin: float
     note: str = ""
     limit_reaction: bool = False
+    held: str = ""  # with the reaction limit: how much it held back (BaseTest.held_back)
 
 
 def legs_as_g_moves(G: Generator, base: np.ndarray, support: np.ndarray, deviation: np.ndarray,
@@ -94,6 +95,8 @@ class BaseTest:
         self.support = support_projector(robot, base) if config.double_support else np.eye(robot.dof)
         self.stages = build_stages(robot, config.stage_config(limit), base, guards=False) if stages else None
         self.last = ""  # the last test's first fall in words ('' if everything stood)
+        self.held = np.zeros(3)  # with the reaction limit: frames, sum of the factor, frames over (tip, twist)
+        self.over = np.zeros(2)
 
     def dance(self, human: np.ndarray, body: float, legs: float) -> np.ndarray:
         """One dance (T, J) rad for the human dance ``human`` (T, J) at the shares ``body`` and ``legs``."""
@@ -101,10 +104,26 @@ class BaseTest:
         rest = human if body == 1.0 else np.clip(self.base + body * deviation, self.robot.lower, self.robot.upper)
         angles = np.where(self.legs, legs_as_g_moves(self.G, self.base, self.support, legs * deviation, self.fade),
                           rest)
-        return self.stages.apply(angles) if self.stages is not None else angles
+        if self.stages is None:
+            return angles
+        out = self.stages.apply(angles)
+        if getattr(self.stages, "limit", None) is not None:
+            self.held += (len(out), float(self.stages.last_share.sum()), 0.0)
+            self.over += self.stages.last_over
+        return out
+
+    def held_back(self) -> str:
+        """What the reaction limit did on the last test, in words ('' without it)."""
+        frames, kept, _ = self.held
+        if frames == 0:
+            return ""
+        tip, twist = 100 * self.over / frames
+        return (f"it kept {100 * kept / frames:.0f} % of the motion outside the legs on average; before it, "
+                f"{tip:.1f} % of the frames asked for more tip and {twist:.1f} % for more twist than the feet hold")
 
     def stands(self, body: float, legs: float) -> bool:
         """Whether MuJoCo keeps the robot standing through every training dance at these shares."""
+        self.held[:], self.over[:] = 0.0, 0.0
         trajs = [Trajectory.from_fps(self.robot.joint_names, self.dance(d.angles, body, legs)) for d in self.dances]
         results = self.simulator.play_many(trajs)
         self.last = first_fall(results, [d.name for d in self.dances])
@@ -151,7 +170,7 @@ def choose_base_pose(robot: Robot, dances: list[TrainingDance], config: TrainCon
     if not choice.limit_reaction:
         return choice
     note = (f"the dancer's full motion falls on every base ({fell}): the stages hold the upper body back "
-            "where the feet cannot hold it (the reaction limit)")
+            f"where the feet cannot hold it (the reaction limit; {choice.held})")
     return dataclasses.replace(choice, note=note + (f"; {choice.note}" if choice.note else ""))
 
 
@@ -180,15 +199,17 @@ def search_body_share(robot: Robot, dances: list[TrainingDance], config: TrainCo
         if not test.stands(low, margin * low):
             note = (f"too weak for the music: with {100 * low:.0f} % of the dancer's motion it still falls: "
                     f"{test.last}")
-            return BaseChoice(0.0, stand_base, low, margin * low, note, limit)
+            return BaseChoice(0.0, stand_base, low, margin * low, note, limit, test.held_back())
     note = "" if low == 1.0 else (
         f"too weak for the dancer's full motion: stands with {100 * low:.0f} % of it outside the legs "
         f"(legs {100 * margin * low:.0f} %); at {100 * fell_at[0]:.0f} % {fell_at[1]}")
     for s in sorted((f for f in config.base_fractions if f > 0), reverse=True):
         base = base_at(robot, median, s, config)
-        if BaseTest(robot, dances, config, G, simulator, base, stages=True, limit=limit).stands(low, margin * low):
-            return BaseChoice(float(s), base, low, margin * low, note, limit)
-    return BaseChoice(0.0, stand_base, low, margin * low, note, limit)
+        at = BaseTest(robot, dances, config, G, simulator, base, stages=True, limit=limit)
+        if at.stands(low, margin * low):
+            return BaseChoice(float(s), base, low, margin * low, note, limit, at.held_back())
+    test.stands(low, margin * low)  # for what the reaction limit did there
+    return BaseChoice(0.0, stand_base, low, margin * low, note, limit, test.held_back())
 
 
 def set_gate(G: Generator, legs: np.ndarray, body: float, leg_share: float) -> None:
