@@ -215,6 +215,27 @@ def test_fade_in_starts_the_legs_at_the_base_pose():
     np.testing.assert_allclose(share[ok], expected[ok], atol=1e-3)  # a smooth step from 0 to 1
 
 
+def test_fade_body_starts_the_whole_dance_at_the_base_pose():
+    J, T, fade = 5, 400, 150.0
+    legs = np.array([False, True, True, False, True])
+    base = np.array([0.1, -0.2, 0.3, 0.0, 0.05])
+    torch.manual_seed(0)
+    g = Generator(GeneratorConfig(joints=J, channels=8, fade_in=fade, fade_body=True), -np.ones(J), np.ones(J),
+                  base_pose=base)
+    plain = Generator(GeneratorConfig(joints=J, channels=8), -np.ones(J), np.ones(J), base_pose=base)
+    plain.load_state_dict(g.state_dict())
+    g.set_smoothed_joints(legs)
+    plain.set_smoothed_joints(legs)
+    f = torch.from_numpy(np.random.default_rng(2).normal(size=(1, T, 18)).astype(np.float32))
+    with torch.no_grad():
+        out, raw = g(f)[0].numpy(), plain(f)[0].numpy()
+    np.testing.assert_allclose(out[0], base, atol=1e-6)  # every joint starts on the base pose
+    np.testing.assert_allclose(out[int(fade):], raw[int(fade):], atol=1e-6)
+    half = int(fade / 2)  # the smooth step is at 1/2 half-way
+    np.testing.assert_allclose(out[half, ~legs] - base[~legs], 0.5 * (raw[half, ~legs] - base[~legs]), atol=1e-6)
+    assert TrainConfig().fade_body and not TrainConfig.from_dict({}).fade_body  # new trainings; old configs keep theirs
+
+
 def test_generate_long_song_and_bad_features():
     g = Generator(GeneratorConfig(joints=3, channels=8), -np.ones(3), np.ones(3))
     ten_minutes = np.zeros((60_000, 18), np.float32)

@@ -14,6 +14,7 @@ from choreo.motion.servos import (
     GENERIC_RANGES,
     HULKS_KP,
     HULKS_TORQUE,
+    ServoEnsemble,
     ServoVariant,
     delayed,
     fixed,
@@ -166,3 +167,19 @@ def test_simulate_servos_ensemble_prints_every_member_and_exits_3_if_one_falls(n
     assert fell["HULKs dynamics, choreo torque"] and not fell["nominal"]
     assert main(["simulate", str(stand), "--robot", "nao", "--servos", "fancy"]) == 2
     assert "--servos" in capsys.readouterr().err
+
+
+def test_one_batch_on_several_servo_models_plays_each_as_its_own_simulator_would(nao):
+    dance = _bow(nao, 1.0)
+    variants = [v for v in servo_ensemble(nao, random_members=1) if v.name in ("nominal", "sluggish corner",
+                                                                               "HULKs dynamics, choreo torque", "random 1")]
+    together = ServoEnsemble(nao, variants)
+    with Simulator(nao, nthread=2) as sim:
+        batch = together.play(sim, dance)
+    alone = []
+    for variant, model in zip(variants, together.models):
+        with Simulator(nao, nthread=1, model=model) as sim:
+            alone.append(sim.play(delayed(dance, variant.latency_s)))
+    assert [m.result.fall_time_s for m in batch.members] == [r.fall_time_s for r in alone]
+    assert any(r.fell for r in alone) and not alone[0].fell  # the batch holds both outcomes
+    assert not batch.passed and batch.worst.result.fall_time_s == min(r.fall_time_s for r in alone if r.fell)

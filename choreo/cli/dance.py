@@ -8,6 +8,7 @@ import typer
 
 from choreo.cli.app import console, emit_json
 from choreo.cli.progress import StageBar
+from choreo.errors import ChoreoError
 
 #: This module's commands; choreo.cli.main joins them into the one app.
 commands = typer.Typer()
@@ -33,6 +34,10 @@ def dance_command(
     checkpoint: Path = typer.Option(None, "--checkpoint", help="Model checkpoint (default: the robot's)."),
     seed: int = typer.Option(0, "--seed", help="Random seed, recorded in the file."),
     force: bool = typer.Option(False, "--force", help="Overwrite the output; export even if unverified."),
+    verify: str = typer.Option("ensemble", "--verify",
+                               help="ensemble: the dance must stand on the robot's servo ensemble (its own servo "
+                                    "model and variants across the servos' plausible figures); nominal: on its "
+                                    "own servo model only (faster)."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
     verbose: bool = typer.Option(False, "--verbose", "-v",
                                  help="Print the time of each stage, and the libraries' warnings."),
@@ -43,19 +48,23 @@ def dance_command(
     from choreo.robot import load_robot
 
     quiet_libraries(verbose)
+    if verify not in ("ensemble", "nominal"):
+        raise ChoreoError(f"--verify must be 'ensemble' or 'nominal', not {verify!r}")
     bot = load_robot(robot)
     labels = {**STAGE_LABELS, "write": f"writing {export}"}
     with StageBar(console, labels, quiet=json_out, lines=True) as bar:
         report = make_dance(song, bot, export, format=format, checkpoint=checkpoint, seed=seed, force=force,
-                            progress=bar)
+                            progress=bar, verify=verify)
     if json_out:
         emit_json(report.to_dict())
         return
-    status = "[green]verified[/green]" if report.verified else "[red]UNVERIFIED (--force)[/red]"
+    check = report.extra.get("servo_check", {})
+    servos = f" on {len(check['members'])} servo models" if check.get("servos") == "ensemble" else ""
+    status = f"[green]verified{servos}[/green]" if report.verified else "[red]UNVERIFIED (--force)[/red]"
     fell = report.repair_history[0].get("fall_time_s") if report.repair_history else None
     fixed = f", repaired (it fell at {fell:.2f} s before)" if report.repaired and fell is not None else ""
     console.print(f"{report.output}: {report.format}, {report.keys} keys, {report.duration_s:.1f} s, "
-                  f"completion {100 * report.completion_ratio:.1f} %, {status}{fixed}")
+                  f"completion {100 * report.completion_ratio:.1f} %, {status}{fixed}", soft_wrap=True)
     if "start_page" in report.extra:
         console.print(f"OP2 motion starts on page {report.extra['start_page']}")
     if verbose:

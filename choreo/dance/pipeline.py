@@ -3,12 +3,19 @@
 The path a song takes: features (:mod:`choreo.music.features`) -> generator G (:mod:`choreo.model.generator`)
 -> dense dance (:class:`~choreo.motion.trajectory.Trajectory`) -> safety (:func:`choreo.motion.safety.make_safe`,
 ramps from and back to the stand pose) -> the exact keys of the export format
-(:func:`choreo.export.plan_export`) -> MuJoCo verification of those keys
-(:func:`choreo.motion.simulation.simulate`) -> repair if the robot fell (:mod:`choreo.dance.repair`) -> export.
+(:func:`choreo.export.plan_export`) -> MuJoCo verification of those keys -> repair if the robot fell
+(:mod:`choreo.dance.repair`) -> export.
+
+Verification plays the keys on the robot's servo ensemble by default (``verify="ensemble"``,
+:func:`dance_ensemble`: its own servo model and variants across the plausible ranges of its servo
+figures, :mod:`choreo.motion.servos`), in one batch; the dance is verified when it stands on every
+member, and repair acts on the earliest fall of any. ``verify="nominal"`` plays the robot's own
+servo model only (faster). The file's metadata records the members and how each did (``servo_check``).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -25,6 +32,7 @@ from choreo.export import ExportPlan, ExportResult, format_for, plan_export, wri
 from choreo.export.base import sha256_file
 from choreo.fileio import check_output_path
 from choreo.motion.safety import make_safe
+from choreo.motion.servos import EnsembleResult, ServoEnsemble, servo_ensemble, servo_ranges
 from choreo.motion.simulation import SimulationResult, Simulator
 from choreo.motion.trajectory import FPS, Trajectory
 from choreo.music.audio import audio_hash
@@ -78,6 +86,57 @@ when it starts and at ``total`` when it ends; in between ``done`` only grows."""
 
 STAGES = ("features", "generation", "safety", "export_fit", "verification", "repair", "write")
 
+VERIFY_MODES = ("ensemble", "nominal")
+DANCE_RANDOM_MEMBERS = 1
+"""Random members of :func:`dance_ensemble` besides the fixed ones (nominal, the sluggish corner,
+weak torque and, on NAO, the two HULKs-based models)."""
+
+
+def dance_ensemble(robot: Robot) -> tuple:
+    """The servo variants ``choreo dance`` verifies on (:func:`choreo.motion.servos.servo_ensemble`,
+    seeded: the same members every run)."""
+    return servo_ensemble(robot, random_members=DANCE_RANDOM_MEMBERS)
+
+
+class _Judge:
+    """Plays dances for the verdict on the robot's own servo model (``nominal``) or on every member of
+    :func:`dance_ensemble` in one batch (``ensemble``: the verdict is the worst member's)."""
+
+    def __init__(self, robot: Robot, mode: str) -> None:
+        if mode not in VERIFY_MODES:
+            raise ValueError(f"verify must be one of {VERIFY_MODES}, not {mode!r}")
+        self.ensemble = ServoEnsemble(robot, dance_ensemble(robot)) if mode == "ensemble" else None
+        members = len(self.ensemble.variants) if self.ensemble is not None else 1
+        self.simulator = Simulator(robot, nthread=min(members, os.cpu_count() or 1))
+        self.robot = robot
+        self._played: dict[int, EnsembleResult] = {}  # id of each verdict returned -> its members' results
+
+    def play(self, trajectory: Trajectory, progress: Any = None) -> SimulationResult:
+        """The verdict on ``trajectory``: its simulation, or the worst member's."""
+        if self.ensemble is None:
+            return self.simulator.play(trajectory, progress=progress)
+        played = self.ensemble.play(self.simulator, trajectory, progress)
+        self._played[id(played.worst.result)] = played
+        return played.worst.result
+
+    def worst(self, verdict: SimulationResult) -> str:
+        """The servo model a fallen ``verdict`` (one :meth:`play` returned) fell on ('' for the nominal check)."""
+        played = self._played.get(id(verdict))
+        return played.worst.variant.name if played is not None and verdict.fell else ""
+
+    def record(self, verdict: SimulationResult) -> dict[str, Any]:
+        """What the file says of the check that gave ``verdict``: the servo models and how each did."""
+        played = self._played.get(id(verdict))
+        if played is None:
+            return {"servos": "nominal"}
+        return {"servos": "ensemble", "passed": played.passed, "ranges": servo_ranges(self.robot).source,
+                "members": [{"member": m.variant.name, "servos": m.variant.describe(),
+                             "completion_ratio": None if m.result.unstable else round(m.result.completion_ratio, 6)}
+                            for m in played.members]}
+
+    def close(self) -> None:
+        self.simulator.close()
+
 
 class _Tick:
     """``tick(done)``: reports one stage's progress, clipped to [last reported, ``total``]."""
@@ -117,6 +176,8 @@ class _Verdict:
     result: SimulationResult
     repaired: bool
     history: list[dict]
+    check: dict[str, Any] = field(default_factory=dict)  # _Judge.record(): the servo models it was played on
+    worst: str = ""  # the servo model the verdict's result is from ('' for the nominal check)
 
 
 def make_dance(
@@ -130,8 +191,10 @@ def make_dance(
     force: bool = False,
     max_repair_rounds: int = 12,
     progress: ProgressCallback | None = None,
+    verify: str = "ensemble",
 ) -> DanceReport:
     """Generate, make safe, verify (repairing if needed) and export a dance of ``song`` for ``robot``.
+    ``verify``: on the servo ensemble or the nominal model only (module docstring).
 
     ``progress(stage, done, total)`` hears each stage (:data:`ProgressCallback`). Raises
     :class:`~choreo.errors.VerificationError` (exit code 3) and writes nothing if the dance still
@@ -150,7 +213,7 @@ def make_dance(
         raw = _generate(robot, model, features.values, seed)
     with stages.stage("safety"):
         dense = make_safe(robot, raw)
-    verdict = _verify(robot, dense, fmt, stages, max_repair_rounds)
+    verdict = _verify(robot, dense, fmt, stages, max_repair_rounds, verify)
     _refuse_unverified(verdict, force)
     metadata = _file_metadata(verdict, seed, song, song_sha, ckpt_path, features.tempo_bpm)
     with stages.stage("write"):
@@ -181,31 +244,38 @@ def _generate(robot: Robot, model: Any, features: np.ndarray, seed: int) -> Traj
     return Trajectory.from_fps(robot.joint_names, angles, FPS)
 
 
-def _verify(robot: Robot, dense: Trajectory, fmt: str, stages: _Stages, max_rounds: int) -> _Verdict:
-    """Plan the keys of ``dense`` for ``fmt``, play them in MuJoCo, and repair the dance if the robot fell."""
-    simulator = Simulator(robot, nthread=1)
+def _verify(robot: Robot, dense: Trajectory, fmt: str, stages: _Stages, max_rounds: int, mode: str) -> _Verdict:
+    """Plan the keys of ``dense`` for ``fmt``, play them in MuJoCo (on the servo models of ``mode``),
+    and repair the dance if the robot fell."""
+    judge = _Judge(robot, mode)
     try:
         with stages.stage("export_fit"):
             plan: ExportPlan = plan_export(robot, dense, fmt)
         with stages.stage("verification", plan.played.duration_s) as tick:
-            result = simulator.play(plan.played, progress=lambda done_s, _total_s: tick(done_s))
+            result = judge.play(plan.played, progress=lambda done_s, _total_s: tick(done_s))
         if not result.fell or result.unstable:  # a diverged simulation is not repaired: _refuse_unverified says why
-            return _Verdict(plan, result, repaired=False, history=[{"round": 0, "fall_time_s": result.fall_time_s}])
-        return _repair(robot, dense, fmt, simulator, stages, max_rounds)
+            verdict = _Verdict(plan, result, repaired=False, history=[{"round": 0, "fall_time_s": result.fall_time_s}])
+        else:
+            verdict = _repair(robot, dense, fmt, judge, stages, max_rounds)
+        verdict.check, verdict.worst = judge.record(verdict.result), judge.worst(verdict.result)
+        return verdict
     finally:
-        simulator.close()
+        judge.close()
 
 
 def _refuse_unverified(verdict: _Verdict, force: bool) -> None:
     """Raise :class:`~choreo.errors.VerificationError` (exit 3) if the dance falls, unless ``force``, or if
     its simulation diverged (even with ``force``: such a dance was never verified, nor can it be repaired)."""
     final = verdict.result
+    on = f" on the servo model {verdict.worst!r}" if verdict.worst else ""
     if final.unstable:
-        raise VerificationError(f"{final.instability}; the dance cannot be verified on this model, nothing was written")
+        raise VerificationError(f"{final.instability}{on}; the dance cannot be verified on this model, "
+                                "nothing was written")
     if final.fell and not force:
         raise VerificationError(
-            f"the dance still falls at {final.fall_time_s:.2f} s ({final.fall_reason}) after "
-            f"{len(verdict.history) - 1} repair rounds; nothing was written (pass --force to export it unverified)"
+            f"the dance still falls at {final.fall_time_s:.2f} s{on} ({final.fall_reason}) after "
+            f"{len(verdict.history) - 1} repair rounds; nothing was written (pass --force to export it unverified"
+            f"{', or --verify nominal to check the nominal servo model only' if verdict.worst else ''})"
         )
 
 
@@ -216,6 +286,7 @@ def _file_metadata(verdict: _Verdict, seed: int, song: Path, song_sha: str, ckpt
         "completion_ratio": verdict.result.completion_ratio,
         "verified": not verdict.result.fell,
         "repaired": verdict.repaired,
+        "servo_check": verdict.check,
         "seed": seed,
         "song_file": song.name,
         "song_sha256": song_sha,
@@ -229,7 +300,7 @@ def _report(robot: Robot, fmt: str, verdict: _Verdict, written: ExportResult, se
             song_sha: str, timings: dict[str, float]) -> DanceReport:
     """The :class:`DanceReport` of a written dance."""
     final = verdict.result
-    extra: dict[str, Any] = {"robot": robot.name, "choreo_version": choreo.__version__,
+    extra: dict[str, Any] = {"robot": robot.name, "choreo_version": choreo.__version__, "servo_check": verdict.check,
                              "fit_error_deg": round(float(np.degrees(written.fit_error_rad)), 4),
                              "extra_paths": [str(p) for p in getattr(written, "extra_paths", ())]}
     if "start_page" in written.details:
@@ -243,18 +314,18 @@ def _report(robot: Robot, fmt: str, verdict: _Verdict, written: ExportResult, se
 
 
 class _RepairJudge:
-    """Plays the repair's candidates on one simulator, counting simulations for the ``tick`` of the
+    """Plays the repair's candidates on the verdict's judge, counting simulations for the ``tick`` of the
     repair stage; :meth:`keys` also keeps the export plan of the last dance it judged."""
 
-    def __init__(self, robot: Robot, fmt: str, simulator: Simulator, tick: _Tick) -> None:
-        self._robot, self._fmt, self._simulator, self._tick = robot, fmt, simulator, tick
+    def __init__(self, robot: Robot, fmt: str, judge: _Judge, tick: _Tick) -> None:
+        self._robot, self._fmt, self._judge, self._tick = robot, fmt, judge, tick
         self.done = 0
         self.plan: ExportPlan | None = None
 
     def dense(self, trajectory: Trajectory) -> SimulationResult:
         """Play ``trajectory`` as it is (the fast judge)."""
         done = self.done
-        result = self._simulator.play(trajectory, progress=lambda d, t: self._tick(done + (d / t if t > 0 else 0.0)))
+        result = self._judge.play(trajectory, progress=lambda d, t: self._tick(done + (d / t if t > 0 else 0.0)))
         self.done += 1
         self._tick(self.done)
         return result
@@ -265,7 +336,7 @@ class _RepairJudge:
         return self.dense(self.plan.played)
 
 
-def _repair(robot: Robot, dense: Trajectory, fmt: str, simulator: Simulator, stages: _Stages,
+def _repair(robot: Robot, dense: Trajectory, fmt: str, judge: _Judge, stages: _Stages,
             max_rounds: int) -> _Verdict:
     """Repair a dance whose keys fell: the result of its final keys, their plan and the rounds' history.
 
@@ -276,14 +347,14 @@ def _repair(robot: Robot, dense: Trajectory, fmt: str, simulator: Simulator, sta
     resafe = partial(make_safe, robot, ramps=True)
     second_rounds = max(2, max_rounds // 3)
     with stages.stage("repair", (max_rounds + 1) + 1 + (second_rounds + 1)) as tick:
-        judge = _RepairJudge(robot, fmt, simulator, tick)
-        fixed = repair(robot, dense, judge.dense, make_safe=resafe, max_rounds=max_rounds)
+        player = _RepairJudge(robot, fmt, judge, tick)
+        fixed = repair(robot, dense, player.dense, make_safe=resafe, max_rounds=max_rounds)
         history = fixed.history
-        final = judge.keys(fixed.trajectory)
-        plan = judge.plan
+        final = player.keys(fixed.trajectory)
+        plan = player.plan
         history.append({"round": "keys", "fall_time_s": final.fall_time_s})
         if final.fell and fixed.completed and max_rounds > 0:
-            again = repair(robot, fixed.trajectory, judge.keys, make_safe=resafe, max_rounds=second_rounds)
+            again = repair(robot, fixed.trajectory, player.keys, make_safe=resafe, max_rounds=second_rounds)
             history += [{**h, "judge": "keys"} for h in again.history[1:]]
             final = again.result
             plan = plan_export(robot, again.trajectory, fmt)

@@ -46,6 +46,7 @@ class GeneratorConfig:
     amplitude_gate: bool = True
     leg_smoothing: float = 0.0  # Gaussian sigma (frames at 100 fps) on the legs' deviation; 0: none
     fade_in: float = 0.0  # frames (100 fps) over which the legs' deviation rises from 0 at the song's start; 0: none
+    fade_body: bool = False  # the fade-in on every joint, not the legs only: the dance starts at the base pose
     filter_after_clip: bool = False  # low-pass the legs after the clip (True since 2026-12-13), else before S
     gate_kernel: int = 0  # 0: the gate reads the decoder (music); k > 0: a k-tap conv over G's own motion
     leg_limit_fit: bool = False  # scale each frame's leg deviation into the limits instead of clipping each joint
@@ -215,7 +216,7 @@ class Generator(nn.Module):
         base = (self.base_pose if base is None else base).to(dtype)
         support = (self.support if support is None else support).to(dtype)
         if fade and self.config.fade_in > 0:
-            deviation = deviation * self._fade_factors(start_frame, deviation.shape[1], dtype)
+            deviation = deviation * self.fade_factors(start_frame, deviation.shape[1], dtype)
         if not self.config.filter_after_clip:
             deviation = self.smooth(deviation)
         deviation = deviation @ support.T
@@ -237,12 +238,14 @@ class Generator(nn.Module):
         share = ratio.amin(dim=-1, keepdim=True).clamp(max=1.0)
         return torch.where(legs, share, torch.ones_like(share))
 
-    def _fade_factors(self, start_frame: int, frames: int, dtype: torch.dtype) -> torch.Tensor:
-        """(1, T, J) factors on the deviation: the legs' smooth-step fade-in, 1 elsewhere."""
+    def fade_factors(self, start_frame: int, frames: int, dtype: torch.dtype) -> torch.Tensor:
+        """(1, T, J) factors on the deviation of song frames ``start_frame`` on: the smooth-step
+        fade-in over ``config.fade_in`` frames on the legs (every joint with ``config.fade_body``),
+        1 elsewhere and after it."""
         t = torch.arange(start_frame, start_frame + frames, device=self.base_pose.device, dtype=dtype)
-        x = torch.clamp(t / self.config.fade_in, 0.0, 1.0)[:, None]
-        legs = self.smoothed.to(dtype)
-        return (1.0 + legs * (x * x * (3.0 - 2.0 * x) - 1.0))[None]
+        x = torch.clamp(t / max(self.config.fade_in, 1e-9), 0.0, 1.0)[:, None]
+        faded = torch.ones_like(self.smoothed, dtype=dtype) if self.config.fade_body else self.smoothed.to(dtype)
+        return (1.0 + faded * (x * x * (3.0 - 2.0 * x) - 1.0))[None]
 
     def smooth(self, deviation: torch.Tensor) -> torch.Tensor:
         """(B, T, J) -> (B, T, J), in ``deviation``'s dtype: the Gaussian low-pass on the smoothed

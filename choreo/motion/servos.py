@@ -13,8 +13,9 @@ exactly which figures a real robot's servos have (robots/nao/README.md, robots/o
   :func:`servo_ranges`: the nominal model, the sluggish corner of the ranges, the weak end of the
   torque range, for NAO the two servo
   models built from the HULKs team's MJCF figures (issue 27), and random members;
-- :func:`play_on_ensemble` plays one dance on every member and returns each one's
-  :class:`~choreo.motion.simulation.SimulationResult`.
+- :class:`ServoEnsemble` compiles the variants once and plays a dance on all of them in one batch
+  (:class:`EnsembleResult`: each member's :class:`~choreo.motion.simulation.SimulationResult`, the
+  worst of them); :func:`play_on_ensemble` is the one-call form.
 
 Everything works for any robot: the figures are scaled from the robot's own compiled model.
 """
@@ -255,14 +256,53 @@ class MemberResult:
                 "fall_reason": r.fall_reason, "unstable": r.unstable, "instability": r.instability}
 
 
+@dataclass(frozen=True)
+class EnsembleResult:
+    """A dance played on every member of an ensemble: ``members`` in the ensemble's order (the
+    nominal model first)."""
+
+    members: tuple[MemberResult, ...]
+
+    @property
+    def passed(self) -> bool:
+        """Whether the robot stood through the dance on every member."""
+        return not any(m.result.fell for m in self.members)
+
+    @property
+    def worst(self) -> MemberResult:
+        """The member that did worst: one whose simulation diverged, else the earliest fall, else the first."""
+        unstable = [m for m in self.members if m.result.unstable]
+        if unstable:
+            return unstable[0]
+        fell = [m for m in self.members if m.result.fell]
+        return min(fell, key=lambda m: m.result.fall_time_s) if fell else self.members[0]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"passed": self.passed, "members": [m.to_dict() for m in self.members]}
+
+
+class ServoEnsemble:
+    """A robot's servo variants, compiled once, played as one batch on a :class:`Simulator`
+    (one rollout per member, on the simulator's threads)."""
+
+    def __init__(self, robot: Robot, variants: tuple[ServoVariant, ...] | list[ServoVariant]) -> None:
+        self.robot = robot
+        self.variants = tuple(variants)
+        self.models = [None if v.nominal else servo_model(robot, v) for v in self.variants]
+
+    def play(self, simulator: Simulator, trajectory: Trajectory,
+             progress: Any = None) -> EnsembleResult:
+        """Play ``trajectory`` (its columns in any order) on every member; ``progress`` as
+        :meth:`Simulator.play_many`'s."""
+        self.robot.check_joint_names(trajectory.joint_names)
+        trajs = [delayed(trajectory, v.latency_s) for v in self.variants]
+        results = simulator.play_many(trajs, progress=progress, models=self.models)
+        return EnsembleResult(tuple(MemberResult(v, r) for v, r in zip(self.variants, results)))
+
+
 def play_on_ensemble(robot: Robot, trajectory: Trajectory, variants: tuple[ServoVariant, ...] | list[ServoVariant],
                      nthread: int | None = 1) -> list[MemberResult]:
-    """Play ``trajectory`` (its columns in any order) on every variant of ``robot``'s servos, one after
-    the other; the nominal variant plays on ``robot.mj_model`` itself."""
-    robot.check_joint_names(trajectory.joint_names)
-    out = []
-    for variant in variants:
-        model = None if variant.nominal else servo_model(robot, variant)
-        with Simulator(robot, nthread=nthread, model=model) as sim:
-            out.append(MemberResult(variant, sim.play(delayed(trajectory, variant.latency_s))))
-    return out
+    """Play ``trajectory`` (its columns in any order) on every variant of ``robot``'s servos (one
+    batch on ``nthread`` threads); the nominal variant plays on ``robot.mj_model`` itself."""
+    with Simulator(robot, nthread=nthread) as sim:
+        return list(ServoEnsemble(robot, variants).play(sim, trajectory).members)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -280,14 +280,22 @@ class Simulator:
         return self.play_many([trajectory], stop_at_fall=stop_at_fall, progress=progress)[0]
 
     def play_many(self, trajectories: list[Trajectory], stop_at_fall: bool = True,
-                  progress: SimulationProgress | None = None) -> list[SimulationResult]:
+                  progress: SimulationProgress | None = None,
+                  models: Sequence[mujoco.MjModel | None] | None = None) -> list[SimulationResult]:
         """Play several dances of possibly different lengths together.
 
         ``progress(done_s, total_s)`` is called after each chunk with the simulated time of the
         batch (its longest dance: ``total_s``), and with ``(total_s, total_s)`` at the end.
+        ``models``: one scene per dance to play it on (the robot's layout, e.g. servo variants of
+        :mod:`choreo.motion.servos`; None: this simulator's own), so one batch plays a dance on
+        several servo models at once.
         """
         ordered = [t.reorder(self.robot.joint_names) for t in trajectories]
-        outcomes = self._run(ordered, stop_at_fall, progress)
+        if models is not None and len(models) != len(ordered):
+            raise ValueError(f"{len(models)} models for {len(ordered)} dances")
+        scenes = [self.model if m is None else _same_layout(self.robot.mj_model, m)
+                  for m in (models if models is not None else [None] * len(ordered))]
+        outcomes = self._run(ordered, stop_at_fall, progress, scenes)
         return [self._result(traj, out) for traj, out in zip(ordered, outcomes)]
 
     def play_angles(self, angles: np.ndarray, fps: float = FPS, stop_at_fall: bool = True) -> list[SimulationResult]:
@@ -333,8 +341,8 @@ class Simulator:
                 out.diverged(*diverged)
         return states, outcomes
 
-    def _run(self, trajs: list[Trajectory], stop_at_fall: bool,
-             progress: SimulationProgress | None = None) -> list[_Outcome]:
+    def _run(self, trajs: list[Trajectory], stop_at_fall: bool, progress: SimulationProgress | None,
+             scenes: list[mujoco.MjModel]) -> list[_Outcome]:
         m = self.model
         total_ticks = [max(1, math.ceil(t.duration_s / self.control_period - 1e-9)) for t in trajs]
         states, outcomes = self._start(trajs)
@@ -350,13 +358,14 @@ class Simulator:
                 if ticks < chunk_ticks:
                     c[ticks:] = c[max(0, ticks - 1)]
                 ctrl[row] = np.repeat(c, self.substeps, axis=0)
-            state, sensor = self._rollout(states[active], ctrl)
+            state, sensor = self._rollout([scenes[i] for i in active], states[active], ctrl)
             next_active = []
             for row, i in enumerate(active):
                 ticks = min(chunk_ticks, total_ticks[i] - tick)
                 nvalid = ticks * self.substeps
                 self._judge(outcomes[i], trajs[i], states[i], state[row, :nvalid], sensor[row, :nvalid],
-                            ctrl[row, :nvalid], tick, stop_at_fall, more=tick + ticks < total_ticks[i])
+                            ctrl[row, :nvalid], tick, stop_at_fall, more=tick + ticks < total_ticks[i],
+                            scene=scenes[i])
                 outcomes[i].done_ticks = tick + ticks
                 states[i] = state[row, nvalid - 1]
                 if tick + ticks < total_ticks[i] and outcomes[i].unstable_step is None \
@@ -371,7 +380,7 @@ class Simulator:
         return outcomes
 
     def _judge(self, out: _Outcome, traj: Trajectory, start: np.ndarray, state: np.ndarray, sensor: np.ndarray,
-               ctrl: np.ndarray, tick: int, stop_at_fall: bool, more: bool) -> None:
+               ctrl: np.ndarray, tick: int, stop_at_fall: bool, more: bool, scene: mujoco.MjModel) -> None:
         """Record in ``out`` the fall and the divergence in one rollout's chunk from ``start`` (nstate,):
         ``state`` (N, nstate), ``sensor`` (N, nsensordata) and ``ctrl`` (N, nu) per step, from control
         ``tick`` on; ``more``: the dance goes on after it. A fall the divergence follows within
@@ -385,16 +394,18 @@ class Simulator:
         if diverged is None and more and stop_at_fall and out.fall_step is not None and out.fall_step + lead > end:
             ahead = math.ceil((out.fall_step + lead - end) / self.substeps)
             c = np.repeat(self._controls(traj, tick + len(state) // self.substeps, ahead), self.substeps, axis=0)
-            ahead_state, _ = mj_rollout.rollout(self.model, self._datas[0], state[-1][None], c[None])
+            ahead_state, _ = mj_rollout.rollout(scene, self._datas[0], state[-1][None], c[None])
             diverged = self._divergence.first(state[-1], ahead_state[0], c, self.substeps, end)
         if diverged is not None and not (stop_at_fall and out.fall_step is not None
                                          and diverged[0] > out.fall_step + lead):
             out.diverged(*diverged, lead_steps=lead)
 
-    def _rollout(self, initial: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _rollout(self, scenes: list[mujoco.MjModel], initial: np.ndarray,
+                 ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        model = scenes[0] if all(s is scenes[0] for s in scenes) else scenes
         if self._pool is not None and initial.shape[0] > 1:
-            return self._pool.rollout(self.model, self._datas, initial, ctrl)
-        return mj_rollout.rollout(self.model, self._datas[0], initial, ctrl)
+            return self._pool.rollout(model, self._datas, initial, ctrl)
+        return mj_rollout.rollout(model, self._datas[0], initial, ctrl)
 
 
 def _same_layout(scene: mujoco.MjModel, model: mujoco.MjModel) -> mujoco.MjModel:

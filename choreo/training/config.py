@@ -49,6 +49,7 @@ class TrainConfig:
     leg_smoothing_s: float = 0.1  # Gaussian sigma (s) on G's leg motion: -3 dB at 1.3 Hz; 0: none
     leg_filter_after_clip: bool = False  # low-pass the legs after the joint-limit clip (else before S)
     fade_in_s: float = 2.0  # G's leg motion rises from 0 over this long at each song's start; 0: none
+    fade_body: bool = True  # ... and so does the rest of its motion: each dance starts at the base pose
     gate_start_refine_steps: int = 3  # bisections of the leg gate's start above the first share that stood
     gate_kernel: int = 0  # 0: the gate reads the music (decoder); k > 0: a k-tap conv over G's motion (25 fps)
     stability_tempos: tuple[float, ...] = ()  # tempo factors of the stability songs (training music resampled)
@@ -85,11 +86,11 @@ class TrainConfig:
         names = {f.name for f in fields(cls)}
         # saved before these existed: a constant pre-training rate, no gate yield, no rollback, no leg
         # filter, no fade-in, no start bisection, the joint-by-joint clip, no balance filter, feet not planted,
-        # no body share search, no time limit, no reaction limit
+        # no body share search, no time limit, no reaction limit, the legs alone faded in
         d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False,
              "leg_smoothing_s": 0.0, "fade_in_s": 0.0, "gate_start_refine_steps": 0, "leg_limit_fit": False,
              "balance_filter": False, "plant_feet": False, "step_feet": False, "body_share_search": False,
-             "time_limit_s": 0.0, "reaction_limit": False, **d}
+             "time_limit_s": 0.0, "reaction_limit": False, "fade_body": False, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def stage_config(self, limit_reaction: bool = False) -> StageConfig:

@@ -99,9 +99,14 @@ class BaseTest:
         self.over = np.zeros(2)
 
     def dance(self, human: np.ndarray, body: float, legs: float) -> np.ndarray:
-        """One dance (T, J) rad for the human dance ``human`` (T, J) at the shares ``body`` and ``legs``."""
+        """One dance (T, J) rad for the human dance ``human`` (T, J) at the shares ``body`` and ``legs``
+        (the rest of the body faded in as G fades it, :attr:`GeneratorConfig.fade_body`)."""
         deviation = human - self.base
-        rest = human if body == 1.0 else np.clip(self.base + body * deviation, self.robot.lower, self.robot.upper)
+        if self.G.config.fade_body and self.G.config.fade_in > 0:
+            fade = self.G.fade_factors(0, len(human), torch.float64)[0].cpu().numpy()
+            rest = np.clip(self.base + fade * body * deviation, self.robot.lower, self.robot.upper)
+        else:
+            rest = human if body == 1.0 else np.clip(self.base + body * deviation, self.robot.lower, self.robot.upper)
         angles = np.where(self.legs, legs_as_g_moves(self.G, self.base, self.support, legs * deviation, self.fade),
                           rest)
         if self.stages is None:
