@@ -183,3 +183,29 @@ def test_one_batch_on_several_servo_models_plays_each_as_its_own_simulator_would
     assert [m.result.fall_time_s for m in batch.members] == [r.fall_time_s for r in alone]
     assert any(r.fell for r in alone) and not alone[0].fell  # the batch holds both outcomes
     assert not batch.passed and batch.worst.result.fall_time_s == min(r.fall_time_s for r in alone if r.fell)
+
+
+@pytest.mark.slow
+def test_a_dance_that_falls_on_hulks_servos_is_repaired_never_exported_as_verified(nao, tmp_path):
+    """The demo song on the shipped NAO model: checked on choreo's servos alone it is exported as
+    verified and falls on the HULKs-dynamics servo model; checked on the ensemble (the default) the
+    exported file stands on every member, as its metadata says."""
+    from pathlib import Path
+
+    from choreo.dance.pipeline import dance_ensemble, make_dance
+    from choreo.export.for_robot import read_dance_for
+
+    demo = Path(__file__).resolve().parents[1] / "examples" / "demo.ogg"
+    nominal = make_dance(demo, nao, tmp_path / "nominal.json", verify="nominal")
+    assert nominal.verified and nominal.extra["servo_check"] == {"servos": "nominal"}
+    played = play_on_ensemble(nao, read_dance_for(nao, tmp_path / "nominal.json")[0], dance_ensemble(nao), nthread=2)
+    fell = {m.variant.name for m in played if m.result.fell}
+    assert "HULKs dynamics, choreo torque" in fell  # verified on choreo's servos only: not enough
+    report = make_dance(demo, nao, tmp_path / "ensemble.json")
+    check = report.extra["servo_check"]
+    assert report.verified and check["servos"] == "ensemble" and check["passed"]
+    assert {m["member"] for m in check["members"]} >= {"nominal", "HULKs servo figures", "HULKs dynamics, choreo torque"}
+    played = play_on_ensemble(nao, read_dance_for(nao, tmp_path / "ensemble.json")[0], dance_ensemble(nao), nthread=2)
+    assert not [m.variant.name for m in played if m.result.fell]  # the file as written stands on every member
+    saved = json.loads((tmp_path / "ensemble.json").read_text())
+    assert json.dumps(saved).count("HULKs dynamics, choreo torque") >= 1  # the file names the servo models
