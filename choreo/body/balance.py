@@ -193,9 +193,12 @@ class DanceStabilizer:
             return out
         limit = self.limit
         share = np.ones(len(out))
-        at_zero = limit.demand(self._stages(limit.scaled(angles, np.zeros(len(out))), fps), fps)
+        self.last_share = share
         at_share = limit.demand(out, fps)
         self.last_over = (int((np.linalg.norm(at_share[:, :2], axis=1) > 1).sum()), int((np.abs(at_share[:, 2]) > 1).sum()))
+        if not any(self.last_over):  # within the bounds: nothing to hold back
+            return out
+        at_zero = limit.demand(self._stages(limit.scaled(angles, np.zeros(len(out))), fps), fps)
         for _ in range(self.limit_rounds):
             new = limit.shares(at_share, at_zero, share, fps)
             if np.array_equal(new, share):
