@@ -195,7 +195,8 @@ class DanceStabilizer:
         share = np.ones(len(out))
         self.last_share = share
         at_share = limit.demand(out, fps)
-        self.last_over = (int((np.linalg.norm(at_share[:, :2], axis=1) > 1).sum()), int((np.abs(at_share[:, 2]) > 1).sum()))
+        self.last_over = (int((np.linalg.norm(at_share[:, :2], axis=1) > 1).sum()),
+                          int((np.abs(at_share[:, 2]) > 1).sum()))
         if not any(self.last_over):  # within the bounds: nothing to hold back
             return out
         at_zero = limit.demand(self._stages(limit.scaled(angles, np.zeros(len(out))), fps), fps)

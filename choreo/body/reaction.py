@@ -2,8 +2,8 @@
 
 Two planted feet keep a robot up only while the floor can push back as the dance asks:
 
-- **tip**: the zero-moment point (ZMP, :func:`zmp_of`; the formula is in :mod:`choreo.body.balance`) must stay inside the soles'
-  support polygon, else the robot rolls over a sole's edge;
+- **tip**: the zero-moment point (ZMP, :func:`zmp_of`; the formula is in :mod:`choreo.body.balance`)
+  must stay inside the soles' support polygon, else the robot rolls over a sole's edge;
 - **twist**: the vertical moment about the CoM, ``tau_z = dL_z/dt`` (N m, ``L`` the angular momentum
   about the CoM), must stay within what friction gives, about ``mu m g r`` for friction coefficient
   ``mu``, weight ``m g`` and feet ``r`` from the middle between them; beyond it the feet turn on the floor.
@@ -25,9 +25,9 @@ hold instead of the whole dance being scaled down. :class:`choreo.body.balance.D
 iterates it with the planted feet and the balance filter.
 
 Every bound comes from the model: the soles' polygon (:func:`placed_soles`: the flat soles of the
-stand pose where the reference pose puts the feet), the robot's mass, the floor's friction. Angles are the robot's J joints
-(``robot.joint_names`` order), rad, at ``fps`` frames/s; positions in m in the frame of
-``robot.data_at(reference)``.
+stand pose where the reference pose puts the feet), the robot's mass, the floor's friction. Angles
+are the robot's J joints (``robot.joint_names`` order), rad, at ``fps`` frames/s; positions in m in
+the frame of ``robot.data_at(reference)``.
 """
 
 from __future__ import annotations

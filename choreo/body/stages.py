@@ -30,7 +30,8 @@ from choreo.body.stepping import TRAINING_STEPS, Stepper
 from choreo.body.support import leg_mask
 from choreo.robot.model import Robot
 
-FLAGS = ("plant_feet", "balance_filter", "step_feet", "limit_reaction")  # StageConfig's fields (the first three once GeneratorConfig's)
+FLAGS = ("plant_feet", "balance_filter", "step_feet", "limit_reaction")
+"""StageConfig's fields (the first three were once GeneratorConfig's)."""
 
 
 @dataclass(frozen=True)
