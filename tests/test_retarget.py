@@ -389,6 +389,8 @@ def test_a_robot_without_joint_limits_dances_both_legs_the_same_way_up(shared, t
     legs = [op3.joint_names.index(n) for n in op3.joint_names if n[2:5] in ("hip", "kne", "ank")]
     off = np.abs(np.median(angles[:, legs], axis=0) - op3.stand_pose[legs])
     assert off.max() < 0.5, off.round(2)  # no leg dances turned over (the old solve: hip yaw -pi, ankles pi)
+    shoulders = [op3.joint_names.index(n) for n in ("l_sho_pitch", "r_sho_pitch")]
+    assert np.all(np.abs(np.median(angles[:, shoulders], axis=0) - op3.stand_pose[shoulders]) < 0.5)  # nor an arm
     errors = {e.segment: e.mean_deg for e in limb_errors(Retargeter(op3), clip, angles)}
     for part in ("thigh", "shin", "foot"):  # the two legs fit alike: neither is turned over
         assert errors[f"left_{part}"] < 1.5 * errors[f"right_{part}"] + 2.0, errors

@@ -44,8 +44,14 @@ solver would otherwise spend on mimicking toe-out (NAO rolled its ankles by 0.42
 Tang dances). A robot stands only on a flat sole, so the sole's normal is asked to stay vertical;
 the foot segment's lower weight still lets the foot pitch where the dancer rises on the toes."""
 SOLE_LENGTH_M = 0.05
-RETARGET_VERSION = 2
-"""Changes when the retargeter gives other angles for the same inputs (2: :func:`dance_limits`);
+FULL_TURN_CHOICE_POSTURE = 0.1
+"""The branch choice's pull to the stand pose (per rad^2) on a joint without real limits, 200 times the
+others' (:attr:`RetargetOptions.choice_posture`): there a branch half a turn away fits about as well
+(OP3's left shoulder danced at 0.9 pi, its right near the stand; with this pull both stay near it, the
+upper-arm errors 9.7 and 8.5 deg instead of 16.7 and 10.6 on DANCE_C_4's first 20 s)."""
+RETARGET_VERSION = 3
+"""Changes when the retargeter gives other angles for the same inputs (2: :func:`dance_limits`, 3:
+:data:`FULL_TURN_CHOICE_POSTURE`);
 part of the prepared-data cache's key (:func:`choreo.training.data.prepared_cache_dir`)."""
 FULL_TURN_REACH = {"legs": 0.75 * np.pi, "rest": 0.9 * np.pi}
 """rad from the stand pose a joint without real limits may turn (:func:`dance_limits`): a leg joint
@@ -98,6 +104,9 @@ class Retargeter:
             )
         self.mapping = mapping
         self.lower, self.upper = dance_limits(robot)  # (J,) rad: the robot's, or a dancer's reach
+        full_turn = (robot.upper - robot.lower) >= 2 * np.pi - 1e-3
+        self.choice_weights = np.where(full_turn, max(self.options.choice_posture, FULL_TURN_CHOICE_POSTURE),
+                                       self.options.choice_posture)  # (J,) the branch choice's pull home
         points = [p for pair in mapping.values() for p in pair]
         weights = {s: self.options.segment_weights.get(s, DEFAULT_WEIGHTS.get(s.split("_", 1)[-1], 1.0))
                    for s in (*SEGMENTS, *SOLE_SEGMENTS)}
@@ -256,7 +265,7 @@ class Retargeter:
         for group in self.groups:
             cols = list(group.joints)
             cost = sum(self.weights[s] * np.sum((dirs[s] - tiled[s]) ** 2, axis=1) for s in group.segments)
-            cost = cost + opts.choice_posture * np.sum((solved[:, cols] - stand[cols]) ** 2, axis=1)
+            cost = cost + np.sum(self.choice_weights[cols] * (solved[:, cols] - stand[cols]) ** 2, axis=1)
             cand = solved[:, cols].reshape(count, frames, len(cols))
             choice = _viterbi(cost.reshape(count, frames), cand, opts.switch_cost, opts.switch_slack)
             out[:, cols] = cand[choice, np.arange(frames)]
