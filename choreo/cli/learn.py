@@ -92,7 +92,7 @@ def train_command(
     trainer = Trainer(bot, dances, folder, config=config, resume=resume, epochs=epochs, threads=threads,
                       time_limit_s=None if time_limit is None else 60.0 * time_limit)
     start = trainer.progress
-    share = "" if start.body_share >= 1.0 else f"; {start.start_note}"
+    share = f"; {start.start_note}" if start.start_note else ""
     console.print(f"{bot.name}: {len(dances)} dances, {sum(d.duration_s for d in dances):.1f} s of music; "
                   f"base pose {100 * start.base_fraction:.0f} % of the way to the human posture{share}; "
                   f"checkpoints in {folder}")
