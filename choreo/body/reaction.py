@@ -68,6 +68,11 @@ TWIST_SHARE = 0.25
 """The twist may reach this share of ``mu m g r``: the feet's friction couple shrinks as the weight
 moves onto one foot, and a foot that has begun to turn holds less (on G1 0.25 kept 8 of 8 training
 dances standing at the dancer's full motion, 0.35 kept 6)."""
+SERVO_SMOOTHING_S = 0.03
+"""s, the Gaussian sigma the demand's motion is low-passed by: position servos do not follow the kinks of
+a command (G's output is linear between its 25 fps frames, and each kink asks for an impulse of
+acceleration); on a G1 dance of G's the kinks doubled the demand (twist 95th percentile 7.3 of the
+bound against 3.0 low-passed by 20 ms)."""
 HOLD_S = 0.15
 """A held-back frame holds its factor this long either side (s), so the arms ease off before the peak."""
 SMOOTH_S = 0.08
@@ -106,6 +111,7 @@ class ReactionLimit:
         robot: the robot (its feet named in ``robot.toml``).
         reference: (J,) rad, the base pose the dance moves about, both soles flat on the floor.
         tip_share, twist_share: the bounds' shares of the room (module docstring).
+        smoothing_s: s, the low-pass on the motion whose demand is measured (:data:`SERVO_SMOOTHING_S`).
 
     Attributes:
         centre: (2,) m, the reference's ZMP (the balance filter's target).
@@ -115,8 +121,9 @@ class ReactionLimit:
     """
 
     def __init__(self, robot: Robot, reference: np.ndarray, tip_share: float = TIP_SHARE,
-                 twist_share: float = TWIST_SHARE) -> None:
+                 twist_share: float = TWIST_SHARE, smoothing_s: float = SERVO_SMOOTHING_S) -> None:
         self.robot = robot
+        self.smoothing_s = float(smoothing_s)
         self.reference = np.asarray(reference, dtype=np.float64).copy()
         self.upper = ~leg_mask(robot)
         self._kinematics = kin = Kinematics(robot, self.reference)
@@ -131,8 +138,9 @@ class ReactionLimit:
 
     def demand(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
         """(T, 3): per frame the ZMP's offset from :attr:`centre` over :attr:`half_extent` (x, y) and
-        the twist over :attr:`twist_nm`; the feet hold a frame whose row has norm <= 1."""
-        angles = np.asarray(angles, dtype=np.float64)
+        the twist over :attr:`twist_nm`, of the motion low-passed by :data:`SERVO_SMOOTHING_S` as
+        the servos make it; the feet hold a frame whose row has norm <= 1."""
+        angles = gaussian_low_pass(np.asarray(angles, dtype=np.float64), self.smoothing_s * fps)
         com, momentum = self._kinematics.centroidal(angles, fps)[0]
         tip = (zmp_of(self._kinematics, com, momentum, fps) - self.centre) / self.half_extent
         twist = np.gradient(momentum[:, 2], 1.0 / fps) if len(angles) > 1 else np.zeros(len(angles))
