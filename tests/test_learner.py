@@ -190,19 +190,29 @@ def test_leg_filter_after_the_clip_stays_inside_the_limits_without_kinks():
     assert kink[True] < 0.25 * kink[False]  # the clip's corners are filtered away
 
 
-def test_fade_in_starts_the_legs_at_the_base_pose():
-    J, T, fade = 5, 600, 200.0
-    legs = np.array([False, True, True, False, True])
-    base = np.array([0.1, -0.2, 0.3, 0.0, 0.05])
+_FADE_LEGS = np.array([False, True, True, False, True])
+_FADE_BASE = np.array([0.1, -0.2, 0.3, 0.0, 0.05])
+
+
+def _faded_and_plain(T: int, fade: float, seed: int, **config) -> tuple[Generator, np.ndarray, np.ndarray, torch.Tensor]:
+    """A G fading in over ``fade`` frames (``config`` added), its output and a copy's without the fade, on random music."""
+    J = len(_FADE_BASE)
     torch.manual_seed(0)
-    g = Generator(GeneratorConfig(joints=J, channels=8, fade_in=fade), -np.ones(J), np.ones(J), base_pose=base)
-    plain = Generator(GeneratorConfig(joints=J, channels=8), -np.ones(J), np.ones(J), base_pose=base)
+    g = Generator(GeneratorConfig(joints=J, channels=8, fade_in=fade, **config), -np.ones(J), np.ones(J),
+                  base_pose=_FADE_BASE)
+    plain = Generator(GeneratorConfig(joints=J, channels=8), -np.ones(J), np.ones(J), base_pose=_FADE_BASE)
     plain.load_state_dict(g.state_dict())
-    g.set_smoothed_joints(legs)
-    plain.set_smoothed_joints(legs)
-    f = torch.from_numpy(np.random.default_rng(1).normal(size=(1, T, 18)).astype(np.float32))
+    g.set_smoothed_joints(_FADE_LEGS)
+    plain.set_smoothed_joints(_FADE_LEGS)
+    f = torch.from_numpy(np.random.default_rng(seed).normal(size=(1, T, 18)).astype(np.float32))
     with torch.no_grad():
-        out, raw = g(f)[0].numpy(), plain(f)[0].numpy()
+        return g, g(f)[0].numpy(), plain(f)[0].numpy(), f
+
+
+def test_fade_in_starts_the_legs_at_the_base_pose():
+    T, fade, legs, base = 600, 200.0, _FADE_LEGS, _FADE_BASE
+    g, out, raw, f = _faded_and_plain(T, fade, seed=1)
+    with torch.no_grad():
         later = g(f, start_frame=int(fade))[0].numpy()  # a crop that starts after the fade
     np.testing.assert_allclose(out[0, legs], base[legs], atol=1e-6)  # the song starts on the base legs
     np.testing.assert_array_equal(out[:, ~legs], raw[:, ~legs])  # the rest of the body dances at once
@@ -216,19 +226,8 @@ def test_fade_in_starts_the_legs_at_the_base_pose():
 
 
 def test_fade_body_starts_the_whole_dance_at_the_base_pose():
-    J, T, fade = 5, 400, 150.0
-    legs = np.array([False, True, True, False, True])
-    base = np.array([0.1, -0.2, 0.3, 0.0, 0.05])
-    torch.manual_seed(0)
-    g = Generator(GeneratorConfig(joints=J, channels=8, fade_in=fade, fade_body=True), -np.ones(J), np.ones(J),
-                  base_pose=base)
-    plain = Generator(GeneratorConfig(joints=J, channels=8), -np.ones(J), np.ones(J), base_pose=base)
-    plain.load_state_dict(g.state_dict())
-    g.set_smoothed_joints(legs)
-    plain.set_smoothed_joints(legs)
-    f = torch.from_numpy(np.random.default_rng(2).normal(size=(1, T, 18)).astype(np.float32))
-    with torch.no_grad():
-        out, raw = g(f)[0].numpy(), plain(f)[0].numpy()
+    T, fade, legs, base = 400, 150.0, _FADE_LEGS, _FADE_BASE
+    _, out, raw, _ = _faded_and_plain(T, fade, seed=2, fade_body=True)
     np.testing.assert_allclose(out[0], base, atol=1e-6)  # every joint starts on the base pose
     np.testing.assert_allclose(out[int(fade):], raw[int(fade):], atol=1e-6)
     half = int(fade / 2)  # the smooth step is at 1/2 half-way
