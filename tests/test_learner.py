@@ -194,8 +194,10 @@ _FADE_LEGS = np.array([False, True, True, False, True])
 _FADE_BASE = np.array([0.1, -0.2, 0.3, 0.0, 0.05])
 
 
-def _faded_and_plain(T: int, fade: float, seed: int, **config) -> tuple[Generator, np.ndarray, np.ndarray, torch.Tensor]:
-    """A G fading in over ``fade`` frames (``config`` added), its output and a copy's without the fade, on random music."""
+def _faded_and_plain(T: int, fade: float, seed: int,
+                     **config) -> tuple[Generator, np.ndarray, np.ndarray, torch.Tensor]:
+    """A G fading in over ``fade`` frames (``config`` added), its output and a copy's without the
+    fade, on random music."""
     J = len(_FADE_BASE)
     torch.manual_seed(0)
     g = Generator(GeneratorConfig(joints=J, channels=8, fade_in=fade, **config), -np.ones(J), np.ones(J),
