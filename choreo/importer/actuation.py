@@ -31,10 +31,12 @@ import math
 from dataclasses import dataclass
 
 import mujoco
+import numpy as np
 
 from choreo.importer.log import ImportLog, name_list
 from choreo.importer.source import SourceJoint
 from choreo.robot.config import CoupledJoint, JointSpec
+from choreo.robot.model import spans_full_turn
 
 GRAVITY = 9.81
 DEFAULT_VELOCITY = 4.0  # rad/s
@@ -109,7 +111,8 @@ def joint_specs(joints: list[SourceJoint], mass_kg: float, com_height_m: float,
         log.warn(f"joints {name_list(no_limits)} have no position limits: set to [-pi, pi]")
     if from_ctrl:
         log.decide(f"position limits of {name_list(from_ctrl)} taken from their actuators' ctrlrange")
-    full_turn = [s.name for s in specs if s.upper - s.lower >= 2 * math.pi - 1e-3]
+    turns = spans_full_turn(np.array([j.lower for j in specs]), np.array([j.upper for j in specs]))
+    full_turn = [j.name for j, turn in zip(specs, turns) if turn]
     if full_turn:
         log.warn(f"joints {name_list(full_turn)} may turn a full circle, no real limit: retargeting keeps them "
                  "within a dancer's reach of the stand pose, and the exports' limit checks cannot protect them; "

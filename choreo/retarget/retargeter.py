@@ -29,7 +29,7 @@ from choreo.human.skeleton import FPS, SEGMENTS, HumanMotion, frame_from_up_left
 from choreo.motion.trajectory import Trajectory
 from choreo.retarget.kinematics import RobotKinematics
 from choreo.retarget.smoothing import smoothed_step, temporal_diagonals
-from choreo.robot.model import Robot
+from choreo.robot.model import Robot, spans_full_turn
 
 #: Default weight per segment kind. Distal segments weigh less: when a joint limit stops the
 #: robot (NAO's elbow bends 88 deg, a dancer's up to 150 deg), the upper arm keeps its direction
@@ -104,8 +104,7 @@ class Retargeter:
             )
         self.mapping = mapping
         self.lower, self.upper = dance_limits(robot)  # (J,) rad: the robot's, or a dancer's reach
-        full_turn = (robot.upper - robot.lower) >= 2 * np.pi - 1e-3
-        self.choice_weights = np.where(full_turn, max(self.options.choice_posture, FULL_TURN_CHOICE_POSTURE),
+        self.choice_weights = np.where(spans_full_turn(robot.lower, robot.upper), max(self.options.choice_posture, FULL_TURN_CHOICE_POSTURE),
                                        self.options.choice_posture)  # (J,) the branch choice's pull home
         points = [p for pair in mapping.values() for p in pair]
         weights = {s: self.options.segment_weights.get(s, DEFAULT_WEIGHTS.get(s.split("_", 1)[-1], 1.0))
@@ -418,7 +417,7 @@ def dance_limits(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     :data:`FULL_TURN_REACH` of the stand pose (the legs' entry), the most a dancer's joint turns."""
     lower, upper = robot.lower.astype(np.float64), robot.upper.astype(np.float64)
     stand = np.clip(robot.stand_pose, lower, upper)
-    full = (upper - lower) >= 2 * np.pi - 1e-3
+    full = spans_full_turn(lower, upper)
     legs = {n for chain in ("left_leg", "right_leg") for n in robot.chains.get(chain, ())}
     reach = np.array([FULL_TURN_REACH["legs" if n in legs else "rest"] for n in robot.joint_names])
     return (np.where(full, np.maximum(lower, stand - reach), lower),

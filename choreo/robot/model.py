@@ -14,6 +14,12 @@ from choreo.robot.config import RobotConfig, load_config
 from choreo.robot.scene import CONTACT_SENSOR_PREFIX, compile_scene
 
 
+def spans_full_turn(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """(J,) bool: the joints whose limits ``lower``, ``upper`` (J,) rad span a full turn or more, i.e.
+    no real limit (MuJoCo Menagerie's OP3: +-pi on every joint)."""
+    return (np.asarray(upper, dtype=np.float64) - np.asarray(lower, dtype=np.float64)) >= 2 * math.pi - 1e-3
+
+
 class Robot:
     """A robot choreo can dance: limits from ``robot.toml``, physics from its MJCF.
 
