@@ -157,3 +157,20 @@ def test_the_time_limit_shortens_pretraining_stops_between_epochs_and_a_resume_c
     assert load_model(folder / "model.pt", heavy).summary["stop_reason"] == stopped["stop_reason"]
     again = Trainer(heavy, dances, folder, resume=True, epochs=3, time_limit_s=0.0).run()  # 0: no limit
     assert again["stop_reason"] == "" and again["adversarial_epochs"] == 3 and again["pretrain_epochs"] == 11
+
+
+def test_an_epoch_is_stable_only_if_the_whole_dances_also_stand_on_the_margin_servos(heavy, tmp_path):
+    dance = _swinging_dance(heavy, seed=5)
+    trainer = Trainer(heavy, [dance], tmp_path / "run", config=_config(pretrain_epochs=1, epochs=0))
+    assert trainer.config.margin_servos == 1
+    _, stab_outs = trainer.generate_for_training()
+    batch = trainer._sample_windows(stab_outs)
+    trajs = batch.trajectories(heavy.joint_names)
+    margin = trainer._on_margin(trajs[:len(batch.full)])
+    assert len(margin) == len(batch.full) and all(scene is not None for _, scene in margin)
+    results = trainer.simulator.play_many(trajs)
+    assert not any(r.fell for r in results[:len(batch.full)])  # the start stands on the nominal servos
+    fallen = trainer.simulator.play_angles(np.where(leg_mask(heavy), heavy.stand_pose, dance.angles)[None])
+    assert fallen[0].fell
+    assert trainer._label(batch, results, []).stable
+    assert not trainer._label(batch, results, fallen).stable  # one fall on a margin variant: not stable

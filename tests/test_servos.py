@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import mujoco
 import numpy as np
@@ -18,6 +19,7 @@ from choreo.motion.servos import (
     ServoVariant,
     delayed,
     fixed,
+    margin_variants,
     play_on_ensemble,
     servo_ensemble,
     servo_model,
@@ -209,3 +211,18 @@ def test_a_dance_that_falls_on_hulks_servos_is_repaired_never_exported_as_verifi
     assert not [m.variant.name for m in played if m.result.fell]  # the file as written stands on every member
     saved = json.loads((tmp_path / "ensemble.json").read_text())
     assert json.dumps(saved).count("HULKs dynamics, choreo torque") >= 1  # the file names the servo models
+
+
+def test_margin_variants_stay_inside_the_narrowed_ranges(op2):
+    ranges = servo_ranges(op2)
+    assert ranges.narrowed(1.0) == replace(ranges, source=ranges.narrowed(1.0).source)
+    nominal = ranges.narrowed(0.0)
+    assert nominal.kp == (1.0, 1.0) and nominal.latency_s == (0.0, 0.0)
+    half = ranges.narrowed(0.5)
+    assert half.kp == pytest.approx((ranges.kp[0] ** 0.5, ranges.kp[1] ** 0.5))
+    members = margin_variants(op2, 5, 0.5, seed=3)
+    assert members == margin_variants(op2, 5, 0.5, seed=3) and len({m.describe() for m in members}) == 5
+    for m in members:
+        assert half.kp[0] - 1e-3 <= m.kp.scale <= half.kp[1] + 1e-3
+        assert half.torque[0] - 1e-3 <= m.torque.scale <= half.torque[1] + 1e-3
+        assert 0.0 <= m.latency_s <= half.latency_s[1]

@@ -164,6 +164,17 @@ class ServoRanges:
                             armature=times(self.armature[1]), frictionloss=times(self.frictionloss[1]),
                             torque=times(torque), latency_s=self.latency_s[1])
 
+    def narrowed(self, share: float) -> ServoRanges:
+        """These ranges shrunk toward the robot's own figures: each scale bound ``b`` becomes
+        ``b ** share`` (log-scale), the latency bounds ``share`` of theirs (0: nominal only, 1: these)."""
+        def narrow(bounds: tuple[float, float]) -> tuple[float, float]:
+            return (float(bounds[0] ** share), float(bounds[1] ** share))
+
+        return ServoRanges(kp=narrow(self.kp), damping=narrow(self.damping), armature=narrow(self.armature),
+                           frictionloss=narrow(self.frictionloss), torque=narrow(self.torque),
+                           latency_s=(self.latency_s[0] * share, self.latency_s[1] * share),
+                           source=f"{self.source}, narrowed to {share:g} (log-scale)")
+
     def draw(self, rng: np.random.Generator, name: str) -> ServoVariant:
         """A random member: each scale log-uniform in its range, the latency uniform."""
         def scale(bounds: tuple[float, float]) -> Figure:
@@ -239,6 +250,15 @@ def servo_ensemble(robot: Robot, random_members: int = DEFAULT_RANDOM_MEMBERS, s
     rng = np.random.default_rng(seed)
     members.extend(ranges.draw(rng, f"random {i + 1}") for i in range(random_members))
     return tuple(members)
+
+
+def margin_variants(robot: Robot, count: int, share: float, seed: int = 0) -> tuple[ServoVariant, ...]:
+    """``count`` servo variants drawn with ``seed`` from :func:`servo_ranges` narrowed to ``share``
+    (:meth:`ServoRanges.narrowed`): the small, plausible changes a dance that only just stands on the
+    nominal model does not survive (training's stable epochs, :class:`choreo.training.config.TrainConfig`)."""
+    ranges = servo_ranges(robot).narrowed(share)
+    rng = np.random.default_rng(seed)
+    return tuple(ranges.draw(rng, f"margin {i + 1}") for i in range(count))
 
 
 @dataclass(frozen=True)

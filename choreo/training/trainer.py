@@ -8,7 +8,8 @@ Two phases, one epoch at a time, each epoch saved so a training can be resumed e
 
    a. G generates every training dance (whole songs, with gradients).
    b. MuJoCo plays, in one multi-threaded batch that stops each rollout at its fall: every whole
-      dance (the epoch's completion ratios and "stable epoch" flag, Fig. 4-5), plus short windows
+      dance (the epoch's completion ratios and "stable epoch" flag, Fig. 4-5; stable means they
+      stand on the nominal servos and on ``margin_servos`` small servo variants too), plus short windows
       of G's dances (start, random and around the last falls; see :mod:`choreo.training.windows`)
       and perturbed variants of those windows. Their F_t labels (Eq. 1-2) go into a replay buffer.
    c. D takes ``d_steps`` steps of Eq. 10 (BCE) on batches of new and replayed windows.
@@ -41,6 +42,7 @@ from choreo.body.stages import build_stages
 from choreo.body.support import leg_mask, support_projector
 from choreo.errors import ChoreoError
 from choreo.model import checkpoint as ckpt
+from choreo.motion.servos import ServoEnsemble, delayed, margin_variants
 from choreo.motion.simulation import Simulator
 from choreo.motion.trajectory import Trajectory
 from choreo.robot.model import Robot
@@ -113,6 +115,7 @@ class Trainer:
         self.progress = state.Progress(last_falls=[None] * (len(dances) + len(self.data.stability_features)))
         self._gate_means = (math.nan, math.nan)  # the gate's mean on the legs and elsewhere, last generated
         self._sim: Simulator | None = None
+        self._margin: ServoEnsemble | None = None  # the margin servo variants, built on first use
         if saved is not None:
             self.progress = state.restore(self, saved)
         else:
@@ -302,9 +305,12 @@ class Trainer:
         outs, stab_outs = self.generate_for_training()
         batch = self._sample_windows(stab_outs)
         clock.lap("generate")
-        results = self.simulator.play_many(batch.trajectories(self.robot.joint_names))
+        trajs = batch.trajectories(self.robot.joint_names)
+        margin = self._on_margin(trajs[:len(batch.full)])
+        results = self.simulator.play_many(trajs + [t for t, _ in margin],
+                                           models=[None] * len(trajs) + [m for _, m in margin])
         clock.lap("simulate")
-        rollouts = self._label(batch, results)
+        rollouts = self._label(batch, results[:len(trajs)], results[len(trajs):])
         d_accuracy = self._window_accuracy(rollouts.slots)  # on the new windows before D learns them
         d_loss = self._train_discriminator(rollouts.slots)
         clock.lap("discriminator")
@@ -342,10 +348,20 @@ class Trainer:
         full = [o.detach().cpu().numpy().astype(np.float64) for o in stab_outs]  # the stability songs too
         return WindowBatch(full, win, valid, win_np, variants, kind)
 
-    def _label(self, batch: WindowBatch, results: list[Any]) -> Rollouts:
+    def _on_margin(self, dances: list[Trajectory]) -> list[tuple[Trajectory, Any]]:
+        """Each of ``dances`` as played on each margin servo variant (its latency applied): (dance, scene)."""
+        if self._margin is None:
+            variants = margin_variants(self.robot, self.config.margin_servos, self.config.margin_share,
+                                       seed=self.config.seed)
+            self._margin = ServoEnsemble(self.robot, variants)
+        return [(delayed(t, v.latency_s), m) for v, m in zip(self._margin.variants, self._margin.models)
+                for t in dances]
+
+    def _label(self, batch: WindowBatch, results: list[Any], margin: list[Any]) -> Rollouts:
         """Read MuJoCo's results for ``batch``: the whole dances give the completion ratios, the
-        stable flag and the falls the next windows look at; the windows' and variants' F_t go into
-        the replay buffer; the variants' ranges adapt to keep about half of them standing."""
+        stable flag (with the ``margin`` results: the whole dances on the margin variants) and the
+        falls the next windows look at; the windows' and variants' F_t go into the replay buffer;
+        the variants' ranges adapt to keep about half of them standing."""
         progress, frames = self.progress, self.buffer.frames
         full_res, win_res = results[:len(batch.full)], results[len(batch.full):]
         progress.last_falls = [None if not r.fell else int(np.argmax(r.fallen)) for r in full_res]
@@ -358,7 +374,7 @@ class Trainer:
         dances = len(self.dances)
         return Rollouts(completion=[r.completion_ratio for r in full_res[:dances]],
                         song_completion=[r.completion_ratio for r in full_res[dances:]],
-                        stable=all(not r.fell for r in full_res),
+                        stable=all(not r.fell for r in full_res + list(margin)),
                         window_fall_rate=float(np.mean(falls[:len(batch.angles)] < frames)), slots=slots)
 
     def _generator_loss(self, outs: list[torch.Tensor], batch: WindowBatch) -> GeneratorLoss:
