@@ -193,3 +193,17 @@ def test_choreo_dance_refuses_an_unstable_model_and_writes_nothing(huge_gains, t
         make_dance(song, huge_gains, out, checkpoint=model, force=force)
     assert refused.value.exit_code == 3 and "timestep" in str(refused.value)
     assert list(out.parent.iterdir()) == []
+
+
+def test_choreo_simulate_on_the_servo_ensemble_exits_4_when_a_member_diverges(tiny_robot, tmp_path, monkeypatch,
+                                                                                capsys):
+    monkeypatch.setenv("CHOREO_HOME", str(tmp_path / "home"))
+    _biped(tmp_path / "home" / "robots" / "tiny_biped")
+    dance = tmp_path / "huge.npz"
+    _huge_neck(tiny_robot).save(dance)
+    assert main(["simulate", str(dance), "--robot", "tiny_biped", "--servos", "ensemble"]) == 4
+    captured = capsys.readouterr()
+    assert "diverged" in captured.out and "not scored" in captured.out  # the members' table
+    assert main(["simulate", str(dance), "--robot", "tiny_biped", "--servos", "ensemble", "--json"]) == 4
+    report = json.loads(capsys.readouterr().out)
+    assert report["members"] and all(m["unstable"] for m in report["members"])
