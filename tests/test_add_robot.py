@@ -492,6 +492,14 @@ def test_an_imported_robot_trains_and_evaluates(home, imported, tmp_path, capsys
     for method in table["methods"].values():
         assert 0.0 <= method["completion_ratio"] <= 1.0 and method["mse"] >= 0.0
     assert [d["name"] for d in table["per_dance"]] == ["DANCE_C_2"]
+    assert main(["evaluate", "--robot", "op3", str(prepared), "--checkpoint", str(ckpt), "--threads", "2",
+                 "--robust", "2"]) == 0
+    assert "robust" in capsys.readouterr().out  # the table's robustness columns
+    assert main(["evaluate", "--robot", "op3", str(prepared), "--checkpoint", str(ckpt), "--threads", "2",
+                 "--robust", "2", "--json"]) == 0
+    robust = json.loads(capsys.readouterr().out)
+    assert robust["robust"]["copies"] == 2 and robust["methods"]["direct"]["robust_complete"] == 0.0
+    assert all(0.0 <= m["robust_completion"] <= 1.0 for m in robust["methods"].values())
 
 
 # --- the pieces ------------------------------------------------------------------------------------

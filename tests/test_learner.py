@@ -403,6 +403,12 @@ def test_evaluate_table_ii(trained, nao, clip):
     assert set(exported) == {"mse", "completion_ratio", "beat_alignment", "motion_ratio"}
     assert 0.0 <= exported["completion_ratio"] <= 1.0 and exported["mse"] > 0.0
     assert result["per_dance"][0]["exported"]["mse"] == pytest.approx(exported["mse"])
+    robust = evaluate(nao, [clip], out, nthread=1, robust=2, exported=False)
+    assert robust["robust"]["copies"] == 2
+    for m, figures in robust["methods"].items():
+        assert figures["completion_ratio"] == pytest.approx(result["methods"][m]["completion_ratio"])
+        assert 0.0 <= figures["robust_completion"] <= 1.0 and figures["robust_complete"] in (0.0, 0.5, 1.0)
+    assert robust["methods"]["direct"]["robust_complete"] == 0.0  # the raw human dance falls on the copies too
 
 
 def test_exported_dance_keeps_the_limits_on_the_dance_frames(nao):

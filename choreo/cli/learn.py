@@ -147,9 +147,13 @@ def evaluate_command(
         None, "--checkpoint", "-c", help="model.pt or its folder (default: your trained model, else the shipped one)."),
     threads: int | None = typer.Option(None, "--threads", min=1, help="Simulation threads (default: all cores)."),
     json_out: bool = typer.Option(False, "--json", help="Print the results as JSON."),
+    robust: int = typer.Option(0, "--robust", min=0, max=64,
+                               help="Also play every dance on N seeded, perturbed copies of the robot (friction, "
+                                    "masses, torso, kp, damping, latency): mean completion and share completed."),
+    robust_seed: int = typer.Option(0, "--robust-seed", help="Seed of the perturbed copies."),
 ) -> None:
     """Table II: Direct, G-only and DanceHAT on each dance (MSE, completion ratio, beat alignment, motion
-    ratio), and DanceHAT as exported."""
+    ratio), and DanceHAT as exported; with --robust N, robustness on N perturbed robots."""
     from rich.console import Console
     from rich.table import Table
 
@@ -163,21 +167,25 @@ def evaluate_command(
     bot = load_robot(robot)
     model = load_model(checkpoint if checkpoint is not None else default_checkpoint(bot.name), bot)
     dances = load_many(list(data), bot)
-    result = evaluate(bot, dances, model, nthread=threads)
+    result = evaluate(bot, dances, model, nthread=threads, robust=robust, robust_seed=robust_seed)
     if json_out:
         emit_json(result)
         return
-    table = Table("dance", "method", "MSE rad²", "completion", "beat align", "motion ratio",
-                  title=f"{bot.name}: {result['checkpoint']}")
+    columns = ["dance", "method", "MSE rad²", "completion", "beat align", "motion ratio"]
+    if robust:
+        columns += [f"robust completion ({robust})", "robust complete"]
+    table = Table(*columns, title=f"{bot.name}: {result['checkpoint']}")
     rows = [(r["name"], {**r["methods"], "exported": r["exported"]}) for r in result["per_dance"]]
     rows.append(("average", {**result["methods"], "exported": result["exported"]}))
     shown = (*METHODS, "exported")
     for name, methods in rows:
         for k, m in enumerate(shown):
             s = methods[m]
-            table.add_row(name if k == 0 else "", _LABELS[m], _fmt(s["mse"], ".4f"),
-                          _percent(s["completion_ratio"], ".2f"), _fmt(s["beat_alignment"], ".3f"),
-                          _fmt(s["motion_ratio"], ".2f"), end_section=k == len(shown) - 1)
+            cells = [name if k == 0 else "", _LABELS[m], _fmt(s["mse"], ".4f"), _percent(s["completion_ratio"], ".2f"),
+                     _fmt(s["beat_alignment"], ".3f"), _fmt(s["motion_ratio"], ".2f")]
+            if robust:
+                cells += [_percent(s["robust_completion"], ".1f"), _percent(s["robust_complete"], ".0f")]
+            table.add_row(*cells, end_section=k == len(shown) - 1)
     screen = Console()
     screen.print(table)
     screen.print("DanceHAT, exported: the DanceHAT dance as 'choreo dance' writes it (inside the joint, "
