@@ -5,10 +5,12 @@ a ``Timeline`` (``fps="25"``, ``start_frame="1"``). Its ``ActuatorList`` has one
 per joint (``unit="0"``, degrees) with ``Key frame value`` elements and two ``Tangent`` children
 each (``interpType="bezier"``, ``abscissaParam`` in frames, ``ordinateParam`` in degrees, relative
 to the key), the layout of Aldebaran's xarconverter writer. A key at frame f plays at
-(f - start_frame) / fps s. If a song is given, a ``BehaviorLayer`` named ``music`` holds a
-``Play Sound`` box started at frame 1 with the file name as its ``File name`` parameter (put the
-file into the Choregraphe project). Metadata is a JSON comment (``<!-- choreo {...} -->``) and
-the robot name an attribute of the dance box. Degrees and handle frames are rounded to 1e-4.
+(f - start_frame) / fps s. If the metadata names a song, a ``BehaviorLayer`` named ``music`` holds
+a ``Play Sound`` box started at frame 1 with the file name as its ``File name`` parameter (put the
+file into the Choregraphe project beside the behavior; :mod:`choreo.export.choregraphe_project`
+writes the whole project, the song copied in, with this writer's :func:`xar_bytes`). Metadata is a
+JSON comment (``<!-- choreo {...} -->``) and the robot name an attribute of the dance box. Degrees
+and handle frames are rounded to 1e-4.
 """
 
 from __future__ import annotations
@@ -111,8 +113,8 @@ def _as_stored(keys: Keyframes) -> Keyframes:
                      keys.control_period_s, handles=tuple(handles))
 
 
-def xar_tree(robot: Robot, plan: ExportPlan, meta: dict[str, Any]) -> ET.ElementTree:
-    """The ``behavior.xar`` element tree for ``plan``."""
+def xar_tree(robot: Robot, plan: ExportPlan, meta: dict[str, Any], song: str | None = None) -> ET.ElementTree:
+    """The ``behavior.xar`` element tree for ``plan``; with ``song`` (a file name) a Play Sound box plays it."""
     keys = plan.keyframes
     last_frame = int(round(keys.end_time_s * FPS)) + START_FRAME
     project = ET.Element("ChoregrapheProject", {"xmlns": NAMESPACE, "xar_version": "3"})
@@ -126,7 +128,6 @@ def xar_tree(robot: Robot, plan: ExportPlan, meta: dict[str, Any]) -> ET.Element
     timeline = ET.SubElement(dance, "Timeline", {
         "enable": "1", "fps": str(FPS), "start_frame": str(START_FRAME), "end_frame": str(last_frame),
         "size": str(last_frame)})
-    song = song_name(meta)
     if song:
         _music_layer(timeline, song)
     actuators = ET.SubElement(timeline, "ActuatorList", {"model": ""})
@@ -195,10 +196,15 @@ def write_choregraphe(path: Path, robot: Robot, trajectory: Trajectory | ExportP
     """Write a Choregraphe ``.xar`` atomically (never over an existing file unless ``force``)."""
     path = check_output_path(Path(path), force)
     plan = trajectory if isinstance(trajectory, ExportPlan) else plan_choregraphe(robot, trajectory)
-    tree = xar_tree(robot, plan, file_metadata(robot, plan, metadata))
-    body = ET.tostring(tree.getroot(), encoding="unicode")
-    write_bytes_atomic(path, ('<?xml version="1.0" encoding="UTF-8" ?>\n' + body + "\n").encode("utf-8"), force=force)
+    meta = file_metadata(robot, plan, metadata)
+    write_bytes_atomic(path, xar_bytes(robot, plan, meta, song_name(meta)), force=force)
     return ExportResult(path, FORMAT, plan)
+
+
+def xar_bytes(robot: Robot, plan: ExportPlan, meta: dict[str, Any], song: str | None) -> bytes:
+    """The bytes of a ``behavior.xar`` (:func:`xar_tree`), UTF-8 with its XML declaration."""
+    body = ET.tostring(xar_tree(robot, plan, meta, song).getroot(), encoding="unicode")
+    return ('<?xml version="1.0" encoding="UTF-8" ?>\n' + body + "\n").encode("utf-8")
 
 
 def read_choregraphe_keyframes(path: Path, robot: Robot) -> tuple[Keyframes, dict[str, Any]]:
