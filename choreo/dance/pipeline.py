@@ -28,9 +28,8 @@ import numpy as np
 import choreo
 from choreo.dance.repair import repair
 from choreo.errors import VerificationError
-from choreo.export import ExportPlan, ExportResult, format_for, plan_export, write_dance
+from choreo.export import ExportPlan, ExportResult, check_output, format_for, plan_export, write_dance
 from choreo.export.base import sha256_file
-from choreo.fileio import check_output_path
 from choreo.motion.safety import make_safe
 from choreo.motion.servos import EnsembleResult, ServoEnsemble, servo_ensemble, servo_ranges
 from choreo.motion.simulation import SimulationResult, Simulator
@@ -204,7 +203,7 @@ def make_dance(
     stages = _Stages(progress)
     output, song = Path(output), Path(song)
     fmt = format_for(output, format)
-    check_output_path(output, force)
+    check_output(output, fmt, force, audio=song)  # a Choregraphe project copies the song in
     ckpt_path = _checkpoint_path(robot, checkpoint)
     model = _load_model(robot, ckpt_path)  # a missing or mismatched model is said before the music is read
     with stages.stage("features"):
@@ -217,7 +216,7 @@ def make_dance(
     _refuse_unverified(verdict, force)
     metadata = _file_metadata(verdict, seed, song, song_sha, ckpt_path, features.tempo_bpm)
     with stages.stage("write"):
-        written = write_dance(output, robot, verdict.plan, fmt, force=force, metadata=metadata)
+        written = write_dance(output, robot, verdict.plan, fmt, force=force, metadata=metadata, audio=song)
     return _report(robot, fmt, verdict, written, seed, ckpt_path, song_sha, stages.timings)
 
 

@@ -4,11 +4,12 @@
 file extension and writes atomically, refusing unsafe dances (:mod:`choreo.motion.safety`) and existing
 files (unless ``force``). ``read_dance(path, robot)`` reads any format choreo writes back to the
 motion the robot would play, so ``choreo simulate`` accepts it. ``plan_export`` computes the exact
-keys and the played motion without writing, so a dance can be verified in simulation first.
+keys and the played motion without writing, so a dance can be verified in simulation first, and
+``check_output`` refuses an output that could not be written before that work is done.
 
 Each function looks the format up in the one table, :data:`choreo.export.formats.TABLE` (naoqi
-.json, choregraphe .xar, op2 .bin, csv .csv, ros .yaml/.yml, choreo .npz: one module each), and
-hands the work to that entry; nothing here knows a format by name.
+.json, choregraphe .xar, choregraphe-project .pml, op2 .bin, csv .csv, ros .yaml/.yml, choreo .npz:
+one module each), and hands the work to that entry; nothing here knows a format by name.
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ from choreo.export.op2 import DEFAULT_START_PAGE
 from choreo.motion.trajectory import Trajectory
 from choreo.robot.model import Robot
 
-__all__ = ["FORMATS", "ExportPlan", "ExportResult", "format_for", "plan_export", "read_dance", "write_dance",
-           "DEFAULT_TOLERANCE_RAD", "keyframes_to_trajectory", "Keyframes"]
+__all__ = ["FORMATS", "ExportPlan", "ExportResult", "check_output", "format_for", "plan_export", "read_dance",
+           "write_dance", "DEFAULT_TOLERANCE_RAD", "keyframes_to_trajectory", "Keyframes"]
 
 #: Format name -> file extensions (the first is the default), in the order messages list them.
 FORMATS: dict[str, tuple[str, ...]] = {entry.name: entry.extensions for entry in TABLE}
@@ -34,6 +35,13 @@ FORMATS: dict[str, tuple[str, ...]] = {entry.name: entry.extensions for entry in
 def format_for(path: Path, format: str | None = None) -> str:
     """The format name for ``path``: ``format`` if given (name or extension), else by extension."""
     return entry_for(path, format).name
+
+
+def check_output(path: Path, format: str | None = None, force: bool = False, *, audio: Path | None = None) -> Path:
+    """Check before any work that a dance can be written to ``path`` (as :func:`write_dance` would with
+    these arguments); the path of the file that will be written. Raises :class:`~choreo.errors.ChoreoError`."""
+    path = Path(path)
+    return entry_for(path, format).check(path, force, Options(audio=audio))
 
 
 def plan_export(robot: Robot, trajectory: Trajectory, format: str, *, tolerance_rad: float = DEFAULT_TOLERANCE_RAD,
@@ -49,19 +57,22 @@ def plan_export(robot: Robot, trajectory: Trajectory, format: str, *, tolerance_
 
 def write_dance(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan, format: str | None = None,
                 force: bool = False, metadata: dict[str, Any] | None = None, *,
-                start_page: int = DEFAULT_START_PAGE, base: Path | None = None) -> ExportResult:
+                start_page: int = DEFAULT_START_PAGE, base: Path | None = None,
+                audio: Path | None = None) -> ExportResult:
     """Write ``trajectory`` (a safe dance, or a plan from :func:`plan_export`) to ``path``.
 
     ``format``: a name of :data:`FORMATS` (default: from the extension). ``metadata``: completion
     ratio, verified flag, repaired, seed, song path/hash, ... stored in the file where the format
-    allows. OP2 only: ``start_page`` and ``base`` (an existing motion file to keep).
+    allows. OP2 only: ``start_page`` and ``base`` (an existing motion file to keep). Choregraphe
+    project only: ``audio``, the song file to copy into the project (others ignore it). The result's
+    ``path`` is the file written (a project's ``.pml`` inside its folder).
     """
     path = Path(path)
     entry = entry_for(path, format)
     if isinstance(trajectory, ExportPlan) and (trajectory.format != entry.name or trajectory.robot != robot.name):
         raise ExportError(f"the plan is for format {trajectory.format} on robot {trajectory.robot}, "
                           f"not {entry.name} on {robot.name}; plan it again with plan_export")
-    return entry.write(path, robot, trajectory, metadata, force, Options(start_page=start_page, base=base))
+    return entry.write(path, robot, trajectory, metadata, force, Options(start_page=start_page, base=base, audio=audio))
 
 
 def read_dance(path: Path, robot: Robot | None = None, format: str | None = None) -> Trajectory:
@@ -69,14 +80,17 @@ def read_dance(path: Path, robot: Robot | None = None, format: str | None = None
 
     Keyframe formats come back as the motion the robot plays from them. ``robot`` is needed for
     every format but ``.npz``; if it is ``None`` the robot named in the file's metadata is used.
+    A path that is not there is read where a write to it puts the file (``show.pml``: ``show/show.pml``).
     """
-    path = Path(path)
-    if not path.exists():
-        raise TrajectoryError(f"{path} does not exist; give the path of a dance file")
+    given = Path(path)
+    absent = f"{given} does not exist; give the path of a dance file"
     try:
-        entry = entry_for(path, format)
+        entry = entry_for(given, format)
     except ExportError as exc:
-        raise TrajectoryError(str(exc)) from None
+        raise TrajectoryError(str(exc) if given.exists() else absent) from None
+    path = given if given.exists() else entry.written_path(given)
+    if not path.exists():
+        raise TrajectoryError(absent)
     if entry.robot_name is not None:  # None: the file names its own joints
         robot = robot or _robot_from_file(path, entry)
     return entry.read(path, robot)

@@ -11,7 +11,11 @@ A :class:`Format` entry is everything :mod:`choreo.export` needs to know about o
   (:class:`~choreo.export.base.ExportResult`);
 - ``read(path, robot)``: the motion the robot plays from the file (a :class:`~choreo.motion.trajectory.Trajectory`);
 - ``robot_name(path)``: the robot the file's metadata names, for reading without ``--robot``
-  (may raise OSError, ValueError or AttributeError); ``None`` where ``read`` needs no robot.
+  (may raise OSError, ValueError or AttributeError); ``None`` where ``read`` needs no robot;
+- ``check(path, force, options)``: refuse, before any work, an output that cannot be written (an
+  existing file without ``force``, a missing folder); it returns the path that will be written;
+- ``written_path(path)``: the file a write to ``path`` creates (a Choregraphe project writes
+  ``show.pml`` as ``show/show.pml``); ``read`` of ``path`` reads that file when ``path`` is not there.
 
 The order of :data:`TABLE` is the order of the supported-format lists in messages. The formats
 themselves live one per module (``naoqi``, ``choregraphe``, ``op2``, ``csvfile``, ``ros``, ``npzfile``).
@@ -43,17 +47,20 @@ import choreo.export.ros as ros
 from choreo.errors import ExportError
 from choreo.export.base import ExportPlan, ExportResult, robot_named_in_text
 from choreo.export.keyframes import DEFAULT_TOLERANCE_RAD
+from choreo.fileio import check_output_path
 from choreo.motion.trajectory import Trajectory
 from choreo.robot.model import Robot
 
 
 @dataclass(frozen=True)
 class Options:
-    """What some formats take beyond the dance: fit tolerance (rad) and, for OP2, the page layout."""
+    """What some formats take beyond the dance: fit tolerance (rad), for OP2 the page layout, for a
+    Choregraphe project the song to copy in."""
 
     tolerance_rad: float = DEFAULT_TOLERANCE_RAD
     start_page: int = op2.DEFAULT_START_PAGE  # OP2: the first action page of the dance
     base: Path | None = None  # OP2: an existing motion file whose other pages are kept
+    audio: Path | None = None  # Choregraphe project: the song file the user gave (None: a project without)
 
 
 @dataclass(frozen=True)
@@ -68,6 +75,8 @@ class Format:
     read: Callable[[Path, Robot | None], Trajectory]
     robot_name: Callable[[Path], Any] | None = robot_named_in_text
     aliases: tuple[str, ...] = ()
+    check: Callable[[Path, bool, Options], Path] = lambda path, force, o: check_output_path(path, force)
+    written_path: Callable[[Path], Path] = Path
 
 
 # Writers plan with their own default tolerance; only plan_export passes one.
