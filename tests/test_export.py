@@ -57,6 +57,8 @@ META = {"completion_ratio": 0.97, "verified": True, "repaired": 2, "seed": 11, "
         "song_sha256": "ab" * 32}
 NAO_FORMATS = ("naoqi", "choregraphe", "csv", "ros", "choreo")
 OP2_FORMATS = ("op2", "csv", "ros", "choreo")
+#: The formats tested in a module of their own: a Choregraphe project (tests/test_choregraphe_project.py).
+OWN_TESTS = ("choregraphe-project",)
 SPEED_TOL = 1e-6
 
 
@@ -462,7 +464,7 @@ def test_the_format_table_names_each_format_once_and_every_entry_round_trips(nao
     assert len(set(names)) == len(names) and len(set(extensions)) == len(extensions)
     assert all(x.startswith(".") and x == x.lower() for x in extensions)
     assert FORMATS == {entry.name: entry.extensions for entry in TABLE}
-    assert set(NAO_FORMATS) | set(OP2_FORMATS) == set(FORMATS)  # the property tests above reach every entry
+    assert set(NAO_FORMATS) | set(OP2_FORMATS) | set(OWN_TESTS) == set(FORMATS)  # the tests reach every entry
     for entry in TABLE:
         assert all(format_for(Path(f"d{x.upper()}")) == entry.name for x in entry.extensions)
         assert all(format_for(Path("d.txt"), alias) == entry.name for alias in (entry.name, *entry.aliases))

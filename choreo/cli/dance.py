@@ -29,8 +29,11 @@ STAGE_LABELS = {
 def dance_command(
     song: Path = typer.Argument(..., help="The song (mp3, wav, flac, ogg, m4a)."),
     robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
-    export: Path = typer.Option(..., "--export", "-o", help="Output file; the extension picks the format."),
-    format: str = typer.Option(None, "--format", "-f", help="naoqi, choregraphe, op2, csv, ros or choreo."),
+    export: Path = typer.Option(..., "--export", "-o",
+                                help="Output file; the extension picks the format (show.pml: the Choregraphe "
+                                     "project folder show/, with the song)."),
+    format: str = typer.Option(None, "--format", "-f",
+                               help="naoqi, choregraphe, choregraphe-project, op2, csv, ros or choreo."),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="Model checkpoint (default: the robot's)."),
     seed: int = typer.Option(0, "--seed", help="Random seed, recorded in the file."),
     force: bool = typer.Option(False, "--force", help="Overwrite the output; export even if unverified."),

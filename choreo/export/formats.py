@@ -18,13 +18,16 @@ A :class:`Format` entry is everything :mod:`choreo.export` needs to know about o
   ``show.pml`` as ``show/show.pml``); ``read`` of ``path`` reads that file when ``path`` is not there.
 
 The order of :data:`TABLE` is the order of the supported-format lists in messages. The formats
-themselves live one per module (``naoqi``, ``choregraphe``, ``op2``, ``csvfile``, ``ros``, ``npzfile``).
+themselves live one per module (``naoqi``, ``choregraphe``, ``choregraphe_project``, ``op2``, ``csvfile``,
+``ros``, ``npzfile``).
 
 ======================  ============  =====================================================
 format                  extensions    robot runtime
 ======================  ============  =====================================================
 ``naoqi``               .json         ALMotion.angleInterpolation / angleInterpolationBezier
 ``choregraphe``         .xar          Choregraphe timeline behavior (25 fps, degrees)
+``choregraphe-project`` .pml          Choregraphe project: show/show.pml, manifest.xml, behavior_1/
+                                      (that timeline as behavior.xar, and the song)
 ``op2``                 .bin          ROBOTIS OP2 motion_4096.bin action pages
 ``csv``                 .csv          time_s + one column per joint (rad)
 ``ros``                 .yaml .yml    ROS 2 trajectory_msgs/JointTrajectory
@@ -39,6 +42,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import choreo.export.choregraphe as choregraphe
+import choreo.export.choregraphe_project as choregraphe_project
 import choreo.export.csvfile as csvfile
 import choreo.export.naoqi as naoqi
 import choreo.export.npzfile as npzfile
@@ -90,6 +94,14 @@ TABLE: tuple[Format, ...] = (
            write=lambda path, robot, dance, meta, force, o: choregraphe.write_choregraphe(path, robot, dance, meta,
                                                                                          force),
            read=choregraphe.read_choregraphe, aliases=("xar",)),
+    Format(choregraphe_project.FORMAT, (".pml",), "Choregraphe project: .pml, manifest.xml, behavior_1/ with the "
+           "timeline and the song",
+           plan=lambda robot, dense, o: choregraphe_project.plan_project(robot, dense, o.tolerance_rad),
+           write=lambda path, robot, dance, meta, force, o: choregraphe_project.write_project(
+               path, robot, dance, meta, force, audio=o.audio),
+           read=choregraphe_project.read_project, robot_name=choregraphe_project.robot_named_in, aliases=("pml",),
+           check=lambda path, force, o: choregraphe_project.check_project_path(path, force, o.audio),
+           written_path=choregraphe_project.project_file),
     Format(op2.FORMAT, (".bin",), "ROBOTIS OP2 motion_4096.bin action pages",
            plan=lambda robot, dense, o: op2.plan_op2(robot, dense, o.tolerance_rad, o.start_page),
            write=lambda path, robot, dance, meta, force, o: op2.write_op2(path, robot, dance, meta, force,
