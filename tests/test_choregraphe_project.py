@@ -24,6 +24,7 @@ from test_dance import _checkpoint
 from choreo.cli.main import main
 from choreo.errors import AudioError, ExportError, OutputExistsError, TrajectoryError
 from choreo.export import plan_export, read_dance, write_dance
+from choreo.export.base import find_song
 from choreo.motion.safety import make_safe
 from choreo.motion.trajectory import Trajectory
 
@@ -122,6 +123,7 @@ def test_a_project_holds_the_timeline_and_the_song_and_reads_back(nao, tmp_path)
         assert back.metadata["format"] == "choregraphe-project" and back.metadata["seed"] == 3
         assert back.metadata["song_sha256"] == sha256(song)
         assert Path(back.metadata["song_path"]) == (folder / "behavior_1" / "song.wav").resolve()
+        assert find_song(back.metadata) == (Path(back.metadata["song_path"]), None)  # choreo preview plays it
     # the same dance exports to the same bytes (the uuid comes from the timeline)
     (tmp_path / "b").mkdir()
     again = write_dance(tmp_path / "b" / "show.pml", nao, plan, metadata=meta, audio=song)
