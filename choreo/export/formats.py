@@ -11,16 +11,23 @@ A :class:`Format` entry is everything :mod:`choreo.export` needs to know about o
   (:class:`~choreo.export.base.ExportResult`);
 - ``read(path, robot)``: the motion the robot plays from the file (a :class:`~choreo.motion.trajectory.Trajectory`);
 - ``robot_name(path)``: the robot the file's metadata names, for reading without ``--robot``
-  (may raise OSError, ValueError or AttributeError); ``None`` where ``read`` needs no robot.
+  (may raise OSError, ValueError or AttributeError); ``None`` where ``read`` needs no robot;
+- ``check(path, force, options)``: refuse, before any work, an output that cannot be written (an
+  existing file without ``force``, a missing folder); it returns the path that will be written;
+- ``written_path(path)``: the file a write to ``path`` creates (a Choregraphe project writes
+  ``show.pml`` as ``show/show.pml``); ``read`` of ``path`` reads that file when ``path`` is not there.
 
 The order of :data:`TABLE` is the order of the supported-format lists in messages. The formats
-themselves live one per module (``naoqi``, ``choregraphe``, ``op2``, ``csvfile``, ``ros``, ``npzfile``).
+themselves live one per module (``naoqi``, ``choregraphe``, ``choregraphe_project``, ``op2``, ``csvfile``,
+``ros``, ``npzfile``).
 
 ======================  ============  =====================================================
 format                  extensions    robot runtime
 ======================  ============  =====================================================
 ``naoqi``               .json         ALMotion.angleInterpolation / angleInterpolationBezier
 ``choregraphe``         .xar          Choregraphe timeline behavior (25 fps, degrees)
+``choregraphe-project`` .pml          Choregraphe project: show/show.pml, manifest.xml, behavior_1/
+                                      (that timeline as behavior.xar, and the song)
 ``op2``                 .bin          ROBOTIS OP2 motion_4096.bin action pages
 ``csv``                 .csv          time_s + one column per joint (rad)
 ``ros``                 .yaml .yml    ROS 2 trajectory_msgs/JointTrajectory
@@ -35,6 +42,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import choreo.export.choregraphe as choregraphe
+import choreo.export.choregraphe_project as choregraphe_project
 import choreo.export.csvfile as csvfile
 import choreo.export.naoqi as naoqi
 import choreo.export.npzfile as npzfile
@@ -43,17 +51,20 @@ import choreo.export.ros as ros
 from choreo.errors import ExportError
 from choreo.export.base import ExportPlan, ExportResult, robot_named_in_text
 from choreo.export.keyframes import DEFAULT_TOLERANCE_RAD
+from choreo.fileio import check_output_path
 from choreo.motion.trajectory import Trajectory
 from choreo.robot.model import Robot
 
 
 @dataclass(frozen=True)
 class Options:
-    """What some formats take beyond the dance: fit tolerance (rad) and, for OP2, the page layout."""
+    """What some formats take beyond the dance: fit tolerance (rad), for OP2 the page layout, for a
+    Choregraphe project the song to copy in."""
 
     tolerance_rad: float = DEFAULT_TOLERANCE_RAD
     start_page: int = op2.DEFAULT_START_PAGE  # OP2: the first action page of the dance
     base: Path | None = None  # OP2: an existing motion file whose other pages are kept
+    audio: Path | None = None  # Choregraphe project: the song file the user gave (None: a project without)
 
 
 @dataclass(frozen=True)
@@ -68,6 +79,8 @@ class Format:
     read: Callable[[Path, Robot | None], Trajectory]
     robot_name: Callable[[Path], Any] | None = robot_named_in_text
     aliases: tuple[str, ...] = ()
+    check: Callable[[Path, bool, Options], Path] = lambda path, force, o: check_output_path(path, force)
+    written_path: Callable[[Path], Path] = Path
 
 
 # Writers plan with their own default tolerance; only plan_export passes one.
@@ -81,6 +94,14 @@ TABLE: tuple[Format, ...] = (
            write=lambda path, robot, dance, meta, force, o: choregraphe.write_choregraphe(path, robot, dance, meta,
                                                                                          force),
            read=choregraphe.read_choregraphe, aliases=("xar",)),
+    Format(choregraphe_project.FORMAT, (".pml",), "Choregraphe project: .pml, manifest.xml, behavior_1/ with the "
+           "timeline and the song",
+           plan=lambda robot, dense, o: choregraphe_project.plan_project(robot, dense, o.tolerance_rad),
+           write=lambda path, robot, dance, meta, force, o: choregraphe_project.write_project(
+               path, robot, dance, meta, force, audio=o.audio),
+           read=choregraphe_project.read_project, robot_name=choregraphe_project.robot_named_in, aliases=("pml",),
+           check=lambda path, force, o: choregraphe_project.check_project_path(path, force, o.audio),
+           written_path=choregraphe_project.project_file),
     Format(op2.FORMAT, (".bin",), "ROBOTIS OP2 motion_4096.bin action pages",
            plan=lambda robot, dense, o: op2.plan_op2(robot, dense, o.tolerance_rad, o.start_page),
            write=lambda path, robot, dance, meta, force, o: op2.write_op2(path, robot, dance, meta, force,
