@@ -411,6 +411,32 @@ def test_evaluate_table_ii(trained, nao, clip):
     assert robust["methods"]["direct"]["robust_complete"] == 0.0  # the raw human dance falls on the copies too
 
 
+def test_the_stages_ablation_reproduces_table_ii_at_all_and_strips_the_stages_at_none(trained, nao, clip):
+    from choreo.training.ablation import ablation, level_stages, parse_levels
+
+    out, _, _ = trained
+    model = load_model(out, nao)
+    table = evaluate(nao, [clip], model, nthread=1, exported=False)
+    result = ablation(nao, [clip], model, ("none", "planting", "all"), nthread=1)
+    assert list(result["levels"]) == ["none", "planting", "all"]
+    for which in ("g_only", "dancehat"):
+        assert result["levels"]["all"][which]["mse"] == pytest.approx(table["methods"][which]["mse"])
+        assert result["levels"]["all"][which]["completion_ratio"] == pytest.approx(
+            table["methods"][which]["completion_ratio"])
+    assert result["levels"]["none"]["support_map"] is False and not any(result["levels"]["none"]["stages"].values())
+    assert result["levels"]["planting"]["stages"]["plant_feet"] is True
+    assert result["levels"]["none"]["dancehat"]["mse"] != pytest.approx(result["levels"]["planting"]["dancehat"]["mse"])
+    assert level_stages("all", model.stages)[1] == model.stages
+    with pytest.raises(ValueError, match="known: none, support, planting, balance, all"):
+        parse_levels("none,bogus")
+
+
+def test_evaluate_stages_names_a_bad_level(tmp_path, capsys):
+    assert cli_main(["evaluate", "--robot", "nao", "--stages", "none,bogus", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "bogus" in err and "known: none, support" in err and "Traceback" not in err
+
+
 def test_exported_dance_keeps_the_limits_on_the_dance_frames(nao):
     """The exported dance: on the dance's own frames, inside the joint and velocity limits, and
     its trajectory runs on past them (the ramp back to the stand pose)."""

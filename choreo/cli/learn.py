@@ -24,6 +24,40 @@ def _percent(ratio: float | None, spec: str = ".1f") -> str:
     return "-" if ratio is None else f"{format(100 * ratio, spec)} %"
 
 
+def _stage_levels(text: str) -> tuple[str, ...]:
+    from choreo.training.ablation import parse_levels
+
+    try:
+        return parse_levels(text)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--stages") from None
+
+
+def _print_ablation(bot, dances, model, levels: tuple[str, ...], threads: int | None, json_out: bool) -> None:
+    """``choreo evaluate --stages``: G-only and DanceHAT at each stage level (table or JSON)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from choreo.training.ablation import GENERATORS, ablation
+
+    result = ablation(bot, dances, model, levels, nthread=threads)
+    if json_out:
+        emit_json(result)
+        return
+    table = Table("stages", "method", "MSE rad²", "completion", "beat align", "motion ratio",
+                  title=f"{bot.name}: stages' ablation, {len(dances)} dances")
+    for level, row in result["levels"].items():
+        for k, which in enumerate(GENERATORS):
+            s = row[which]
+            table.add_row(level if k == 0 else "", _LABELS[which], _fmt(s["mse"], ".4f"),
+                          _percent(s["completion_ratio"], ".2f"), _fmt(s["beat_alignment"], ".3f"),
+                          _fmt(s["motion_ratio"], ".2f"), end_section=k == len(GENERATORS) - 1)
+    screen = Console()
+    screen.print(table)
+    screen.print("MSE to the training targets p^H (the retargeted human dance, feet flat); levels: docs/training.md, "
+                 "*The stages' ablation*.")
+
+
 def _progress():
     from rich.progress import (
         BarColumn,
@@ -151,9 +185,13 @@ def evaluate_command(
                                help="Also play every dance on N seeded, perturbed copies of the robot (friction, "
                                     "masses, torso, kp, damping, latency): mean completion and share completed."),
     robust_seed: int = typer.Option(0, "--robust-seed", help="Seed of the perturbed copies."),
+    stages: str | None = typer.Option(
+        None, "--stages", help="Instead: the stages' ablation, G-only and DanceHAT at each of these levels "
+                               "(comma-separated: none, support, planting, balance, all; docs/training.md)."),
 ) -> None:
     """Table II: Direct, G-only and DanceHAT on each dance (MSE, completion ratio, beat alignment, motion
-    ratio), and DanceHAT as exported; with --robust N, robustness on N perturbed robots."""
+    ratio), and DanceHAT as exported; with --robust N, robustness on N perturbed robots; with --stages, the
+    stages' ablation."""
     from rich.console import Console
     from rich.table import Table
 
@@ -166,7 +204,11 @@ def evaluate_command(
     quiet_libraries()
     bot = load_robot(robot)
     model = load_model(checkpoint if checkpoint is not None else default_checkpoint(bot.name), bot)
+    levels = _stage_levels(stages) if stages is not None else None
     dances = load_many(list(data), bot)
+    if levels is not None:
+        _print_ablation(bot, dances, model, levels, threads, json_out)
+        return
     result = evaluate(bot, dances, model, nthread=threads, robust=robust, robust_seed=robust_seed)
     if json_out:
         emit_json(result)
