@@ -337,6 +337,14 @@ def test_tiny_training_losses_move_the_right_way(trained, nao, clip):
         assert (out / name).is_file() and (out / name).stat().st_size > 0
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 33
     assert (out / "training.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # D as a fall predictor, on each epoch's windows before it was fitted to them
+    figures = summary["fall_prediction"]
+    assert figures["epochs"] == 3 and figures["frames"] == sum(np.asarray(h).sum() for h in trainer.progress.d_histograms)
+    assert figures["frames"] > 0 and 0.0 <= figures["fallen_share"] <= 1.0
+    assert sum(r["frames"] for r in figures["reliability"]) == figures["frames"]
+    assert all("d_auc" in h for h in adv)
+    assert (out / "fall_prediction.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert load_model(out, nao).summary["fall_prediction"]["frames"] == figures["frames"]  # in the checkpoint
 
 
 def _without_clock(record: dict) -> dict:

@@ -96,7 +96,7 @@ def test_progress_round_trips_every_field_through_the_file(tmp_path):
         best_epoch=5, elapsed_s=12.5, leg_scale=0.75, blend_share=0.5, base_fraction=0.75, leg_gate_start=0.3,
         body_gate_start=0.95, anchor={"generator": weights, "opt_g": {"state": {}, "param_groups": []}},
         step_scale=0.6, stability_boost=1.8, body_share=0.25, leg_margin=0.125, start_note="fell", limit_reaction=True,
-        stop_reason="time limit")
+        stop_reason="time limit", d_histograms=[[[3, 0], [1, 2]]])
     defaults = state.Progress()
     changed = [f.name for f in fields(progress) if _same(getattr(progress, f.name), getattr(defaults, f.name))]
     assert len(changed) == len(fields(progress))  # the test covers every field
@@ -111,7 +111,7 @@ def test_states_saved_before_the_later_fields_load_with_their_defaults():
     saved = progress.to_state()
     optional = [f.name for f in fields(state.Progress) if f.metadata["optional"]]
     assert {"leg_gate_start", "body_gate_start", "anchor", "step_scale", "stability_boost", "body_share",
-            "leg_margin", "start_note", "stop_reason", "limit_reaction"} == set(optional)
+            "leg_margin", "start_note", "stop_reason", "limit_reaction", "d_histograms"} == set(optional)
     old = {k: v for k, v in saved.items() if k not in optional}
     assert state.Progress.from_state(old) == replace(progress, step_scale=1.0, leg_gate_start=None)
     with pytest.raises(KeyError):

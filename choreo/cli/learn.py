@@ -142,10 +142,18 @@ def train_command(
         f"{summary['dancehat_epoch']} (MSE {_fmt(summary['dancehat_mse'], '.4f')}, "
         f"completion {_percent(summary['dancehat_completion_ratio'])}{verdict})"
     )
-    for line in (summary["stop_reason"], summary["verdict"]):
+    for line in (summary["stop_reason"], summary["verdict"], _fall_prediction_line(summary["fall_prediction"])):
         if line:
             console.print(f"  {line}")
     console.print("  ".join(f"{k}: {v}" for k, v in files.items()))
+
+
+def _fall_prediction_line(figures: dict[str, Any] | None) -> str:
+    """``D predicts falls: ROC AUC 0.93 on 120000 held-out frames (12.0 % fallen), last 20 epochs``, or ''."""
+    if not figures or figures["auc"] is None:
+        return ""
+    return (f"D predicts falls: ROC AUC {figures['auc']:.3f} on {figures['frames']} held-out frames "
+            f"({100 * figures['fallen_share']:.1f} % fallen), last {figures['epochs']} epochs")
 
 
 def _run_with_progress(trainer: Any, robot: str, folder: Path) -> dict[str, Any]:

@@ -8,11 +8,15 @@ epochs" (every training dance completed in MuJoCo) shaded green. Pre-training ep
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from choreo.fileio import atomic_path, write_text_atomic
+from choreo.training import fall_prediction
 
 if TYPE_CHECKING:
     from choreo.training.config import TrainConfig
@@ -32,6 +36,7 @@ class EpochRecord:
     stability_loss: float | None = None
     d_loss: float | None = None
     d_accuracy: float | None = None
+    d_auc: float | None = None  # D's per-frame ROC AUC on the epoch's new windows, before it is fitted to them
     completion_ratio: float | None = None
     min_completion_ratio: float | None = None
     stable: bool = False
@@ -74,6 +79,7 @@ def training_summary(progress: Progress, robot: str, dances: list[str], config: 
         "elapsed_s": round(progress.elapsed_s, 3),
         "body_share": progress.body_share, "leg_margin": progress.leg_margin, "start_note": progress.start_note,
         "limit_reaction": progress.limit_reaction, "stop_reason": progress.stop_reason, "verdict": verdict(progress, best),
+        "fall_prediction": fall_prediction_summary(progress.d_histograms),
         "config": config.to_dict(),
     }
 
@@ -115,6 +121,51 @@ def _spans(epochs: list[int], flags: list[bool]) -> list[tuple[float, float]]:
     if start is not None:
         spans.append((start - 0.5, epochs[-1] + 0.5))
     return spans
+
+
+def fall_prediction_summary(histograms: list[list[list[int]]]) -> dict[str, Any] | None:
+    """D as a fall predictor on the pooled held-out ``histograms`` (one an epoch, the last ones): its
+    per-frame ROC AUC, the frames and the share of them fallen, the epochs pooled and the reliability
+    table (:mod:`choreo.training.fall_prediction`); None before the adversarial phase."""
+    if not histograms:
+        return None
+    pooled = np.sum(np.asarray(histograms, dtype=np.int64), axis=0)
+    frames = int(pooled.sum())
+    auc = fall_prediction.auc_from_histogram(pooled)
+    return {"auc": None if math.isnan(auc) else round(auc, 4), "frames": frames,
+            "fallen_share": round(float(pooled[1].sum()) / max(frames, 1), 4), "epochs": len(histograms),
+            "reliability": fall_prediction.reliability(pooled)}
+
+
+def write_reliability_plot(path: Path, histograms: list[list[list[int]]], title: str = "D's fall prediction") -> None:
+    """A PNG reliability diagram of D's pooled held-out predictions (observed fall rate against the
+    predicted probability, frame counts below); nothing is written without predictions."""
+    summary = fall_prediction_summary(histograms)
+    if summary is None or not summary["frames"]:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    from matplotlib import pyplot as plt
+
+    rows = summary["reliability"]
+    fig, (ax, ax_n) = plt.subplots(2, 1, figsize=(5.5, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="calibrated")
+    ax.plot([r["predicted"] for r in rows], [r["observed"] for r in rows], "o-", color="tab:red", label="D")
+    ax.set_ylabel("observed fall rate (MuJoCo F_t)")
+    auc = "-" if summary["auc"] is None else f"{summary['auc']:.3f}"
+    ax.set_title(f"{title}\nROC AUC {auc} on {summary['frames']} held-out frames, last {summary['epochs']} epochs")
+    ax.legend(loc="upper left")
+    ax.grid(alpha=0.3)
+    ax_n.bar([r["predicted"] for r in rows], [r["frames"] for r in rows], width=0.08, color="tab:gray")
+    ax_n.set_yscale("log")
+    ax_n.set_xlabel("D's predicted fall probability")
+    ax_n.set_ylabel("frames")
+    ax_n.set_xlim(0, 1)
+    fig.tight_layout()
+    with atomic_path(Path(path), suffix=".png", force=True) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
 
 
 def write_plot(path: Path, history: list[dict[str, Any]], title: str = "DanceHAT training") -> None:

@@ -36,6 +36,7 @@ from choreo.training.replay import ReplayBuffer
 
 METRICS_FILE = "metrics.jsonl"
 PLOT_FILE = "training.png"
+FALL_PLOT_FILE = "fall_prediction.png"  # D's reliability on held-out frames
 
 
 def _identity(value: Any) -> Any:
@@ -99,6 +100,8 @@ class Progress:
     anchor: dict[str, Any] | None = field(default=None, metadata=_kept(optional=True))
     step_scale: float = field(default=1.0, metadata=_kept(float, optional=True))  # G's step scale (rollbacks shrink it)
     stability_boost: float = field(default=1.0, metadata=_kept(float, optional=True))  # factor on the stability term
+    # D's held-out predictions of the last epochs (choreo.training.fall_prediction.histogram, as lists)
+    d_histograms: list[list[list[int]]] = field(default_factory=list, metadata=_kept(list, optional=True))
 
     def to_state(self) -> dict[str, Any]:
         """The fields as the training state stores them."""
@@ -188,7 +191,8 @@ def training_files(folder: Path) -> dict[str, Path]:
     """The files a training writes into its folder, by what they hold."""
     folder = Path(folder)
     return {"model": folder / ckpt.MODEL_FILE, "training_state": folder / ckpt.STATE_FILE,
-            "metrics": folder / METRICS_FILE, "plot": folder / PLOT_FILE}
+            "metrics": folder / METRICS_FILE, "plot": folder / PLOT_FILE,
+            "fall_plot": folder / FALL_PLOT_FILE}
 
 
 def check_training_folder(folder: Path, robot: Any, resume: bool, force: bool) -> None:

@@ -47,15 +47,24 @@ from choreo.motion.simulation import Simulator
 from choreo.motion.trajectory import Trajectory
 from choreo.robot.model import Robot
 from choreo.runtime import Stopwatch, seed_everything
-from choreo.training import start, state
+from choreo.training import fall_prediction, start, state
 from choreo.training.config import TrainConfig
 from choreo.training.data import TrainingDance
 from choreo.training.losses import BetaRule, discriminator_loss, generator_loss, mean_similarity, stability_loss
 from choreo.training.networks import Optimizers, build_discriminator, build_generator, default_device, gate_parameters
 from choreo.training.replay import ReplayBuffer
-from choreo.training.report import EpochRecord, training_summary, write_metrics_log, write_plot
+from choreo.training.report import (
+    EpochRecord,
+    training_summary,
+    write_metrics_log,
+    write_plot,
+    write_reliability_plot,
+)
 from choreo.training.tensors import DanceTensors
 from choreo.training.windows import WindowBatch, adapt_range, blend_toward, build_windows, perturb, sample_windows
+
+D_VALIDATION_EPOCHS = 20
+"""D's held-out predictions of this many last adversarial epochs make the training's fall-prediction figures."""
 
 
 @dataclass(frozen=True)
@@ -311,7 +320,8 @@ class Trainer:
                                            models=[None] * len(trajs) + [m for _, m in margin])
         clock.lap("simulate")
         rollouts = self._label(batch, results[:len(trajs)], results[len(trajs):])
-        d_accuracy = self._window_accuracy(rollouts.slots)  # on the new windows before D learns them
+        d_accuracy, held_out = self._held_out(rollouts.slots)  # on the new windows before D learns them
+        d_auc = self._keep_held_out(held_out)
         d_loss = self._train_discriminator(rollouts.slots)
         clock.lap("discriminator")
         loss = self._generator_loss(outs, batch)
@@ -323,7 +333,7 @@ class Trainer:
             self._step_generator(loss, rollouts.stable)  # D first learns G-only's dances
         clock.lap("generator_step")
         self.progress.adversarial_done += 1
-        return self._adversarial_record(loss, rollouts, d_loss, d_accuracy, rolled_back, clock.laps)
+        return self._adversarial_record(loss, rollouts, d_loss, d_accuracy, d_auc, rolled_back, clock.laps)
 
     def _sample_windows(self, stab_outs: list[torch.Tensor]) -> WindowBatch:
         """The epoch's windows of G's dances (:func:`choreo.training.windows.sample_windows`) and one
@@ -418,12 +428,13 @@ class Trainer:
         self.opt.d.zero_grad(set_to_none=True)
 
     def _adversarial_record(self, loss: GeneratorLoss, rollouts: Rollouts, d_loss: float, d_accuracy: float,
-                            rolled_back: bool, timing: dict[str, float]) -> dict[str, Any]:
+                            d_auc: float, rolled_back: bool, timing: dict[str, float]) -> dict[str, Any]:
         """The metrics log's line for the adversarial epoch just done."""
         progress, completion, songs = self.progress, rollouts.completion, rollouts.song_completion
         return EpochRecord(
             "adversarial", self.done_epochs, loss.mse, 0.0, bce=loss.bce, stability_loss=float(loss.stability.detach()),
-            d_loss=d_loss, d_accuracy=d_accuracy, completion_ratio=float(np.mean(completion)),
+            d_loss=d_loss, d_accuracy=d_accuracy, d_auc=None if math.isnan(d_auc) else round(d_auc, 4),
+            completion_ratio=float(np.mean(completion)),
             min_completion_ratio=float(np.min(completion)), stable=rollouts.stable,
             stable_epochs=progress.stable_epochs, window_fall_rate=rollouts.window_fall_rate,
             leg_scale=round(progress.leg_scale, 4), blend_share=round(progress.blend_share, 4),
@@ -471,15 +482,24 @@ class Trainer:
         gate_share = self.config.gate_lr_after_stable if self.progress.stable_epochs > 0 else 1.0
         self.opt.set_g_rates(gate_share, self.progress.step_scale)
 
-    def _window_accuracy(self, slots: np.ndarray) -> float:
-        """Per-frame accuracy of D (threshold 0.5) on buffer slots."""
+    def _held_out(self, slots: np.ndarray) -> tuple[float, np.ndarray]:
+        """D on buffer ``slots`` it has not been fitted to: its per-frame accuracy (threshold 0.5) and
+        its predictions as a :func:`choreo.training.fall_prediction.histogram` (2, BINS)."""
         self.D.eval()
         with torch.no_grad():
             x, y, m = self.buffer.batch(slots, self.device)
-            pred = (self.D.logits(x) > 0).float()
-            acc = float(((pred == y).float() * m).sum() / m.sum().clamp_min(1))
+            logits = self.D.logits(x)
+            acc = float((((logits > 0).float() == y).float() * m).sum() / m.sum().clamp_min(1))
+            hist = fall_prediction.histogram(torch.sigmoid(logits).cpu().numpy(), y.cpu().numpy(), m.cpu().numpy())
         self.D.train()
-        return acc
+        return acc, hist
+
+    def _keep_held_out(self, hist: np.ndarray) -> float:
+        """Pool this epoch's held-out ``hist`` with the last ones (``D_VALIDATION_EPOCHS``); its own AUC."""
+        pool = self.progress.d_histograms
+        pool.append(hist.tolist())
+        del pool[:-D_VALIDATION_EPOCHS]
+        return fall_prediction.auc_from_histogram(hist)
 
     def _train_discriminator(self, recent: np.ndarray) -> float:
         """``d_steps`` steps of Eq. 10 on batches of the ``recent`` slots and replayed ones; the mean loss."""
@@ -524,6 +544,8 @@ class Trainer:
         last = history[-1] if history else None
         if last is None or last["epoch"] % 10 == 0 or self.done_epochs >= self.total_epochs:
             write_plot(files["plot"], history, title=f"DanceHAT training, {self.robot.name}")
+            write_reliability_plot(files["fall_plot"], self.progress.d_histograms,
+                                   title=f"D's fall prediction, {self.robot.name}")
 
     def summary(self) -> dict[str, Any]:
         """The training's outcome so far (:func:`choreo.training.report.training_summary`)."""
