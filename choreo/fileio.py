@@ -257,6 +257,22 @@ def atomic_dir(path: Path, force: bool = False) -> Iterator[Path]:
                 shutil.rmtree(tmp, ignore_errors=True)
 
 
+@contextlib.contextmanager
+def scratch_dir(path: Path) -> Iterator[Path]:
+    """Yield an empty temporary folder beside ``path`` (same filesystem, so its files can be renamed
+    onto ``path``); it is removed with whatever it holds as the block ends, however it ends."""
+    path = Path(path)
+    tmp: Path | None = None
+    try:
+        with deferred_signals():
+            tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or "."))
+        yield tmp
+    finally:
+        with deferred_signals():
+            if tmp is not None:
+                shutil.rmtree(tmp, ignore_errors=True)
+
+
 def _swap_folder(tmp: Path, path: Path) -> None:
     """Replace the existing ``path`` (a folder or a file) with folder ``tmp``."""
     old = path.with_name(f".{path.name}.old")
