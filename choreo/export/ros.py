@@ -6,11 +6,17 @@ The document is the message in ROS 2's YAML message layout (as ``ros2 topic pub`
 differences, 0 at both ends), empty ``accelerations`` and ``effort``, and ``time_from_start``
 {sec, nanosec}. All joints share one time grid: the robot's command period from the first one at
 or after 0.02 s. Metadata is a leading comment line ``# choreo {json}``.
+
+Format ``ros-goal`` (``.goal.yaml``) is the same message as a ``control_msgs/action/FollowJointTrajectory``
+goal, in the YAML ``ros2 action send_goal`` takes: ``trajectory`` (the message above), empty
+``path_tolerance`` and ``goal_tolerance`` (the controller's own constraints apply) and
+``goal_time_tolerance`` {sec, nanosec} 0 (the controller's own). The reader takes either document.
 """
 
 from __future__ import annotations
 
 import json
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +32,7 @@ from choreo.motion.trajectory import MAX_DANCE_FILE_BYTES, Trajectory, check_dan
 from choreo.robot.model import Robot
 
 FORMAT = "ros"
+GOAL_FORMAT = "ros-goal"
 COMMENT_TAG = "# choreo "
 _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
@@ -69,14 +76,37 @@ def message_yaml(message: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def goal_yaml(message: dict[str, Any]) -> str:
+    """YAML text of a FollowJointTrajectory goal holding the JointTrajectory dict ``message``."""
+    return ("trajectory:\n" + textwrap.indent(message_yaml(message), "  ")
+            + "path_tolerance: []\ngoal_tolerance: []\ngoal_time_tolerance: {sec: 0, nanosec: 0}\n")
+
+
+def plan_ros_goal(robot: Robot, trajectory: Trajectory) -> ExportPlan:
+    return plan_sampled(robot, trajectory, GOAL_FORMAT)
+
+
 def write_ros(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan,
               metadata: dict[str, Any] | None = None, force: bool = False) -> ExportResult:
     """Write a JointTrajectory ``.yaml`` atomically (never over an existing file unless ``force``)."""
+    return _write_yaml(path, robot, trajectory, metadata, force, FORMAT)
+
+
+def write_ros_goal(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan,
+                   metadata: dict[str, Any] | None = None, force: bool = False) -> ExportResult:
+    """Write a FollowJointTrajectory goal ``.goal.yaml`` atomically, as :func:`write_ros` does."""
+    return _write_yaml(path, robot, trajectory, metadata, force, GOAL_FORMAT)
+
+
+def _write_yaml(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan, metadata: dict[str, Any] | None,
+                force: bool, fmt: str) -> ExportResult:
     path = check_output_path(Path(path), force)
-    plan = trajectory if isinstance(trajectory, ExportPlan) else plan_ros(robot, trajectory)
+    plan = trajectory if isinstance(trajectory, ExportPlan) else plan_sampled(robot, trajectory, fmt)
     text = COMMENT_TAG + metadata_json(file_metadata(robot, plan, metadata)) + "\n"
-    write_text_atomic(path, text + message_yaml(joint_trajectory(robot, plan)), force=force)
-    return ExportResult(path, FORMAT, plan)
+    message = joint_trajectory(robot, plan)
+    text += goal_yaml(message) if fmt == GOAL_FORMAT else message_yaml(message)
+    write_text_atomic(path, text, force=force)
+    return ExportResult(path, fmt, plan)
 
 
 def read_ros(path: Path, robot: Robot) -> Trajectory:
@@ -94,8 +124,9 @@ def read_ros(path: Path, robot: Robot) -> Trajectory:
     first = text.split("\n", 1)[0]
     meta = optional_json_object(first[len(COMMENT_TAG):]) if first.startswith(COMMENT_TAG) else {}
     del text
+    fmt = FORMAT
     if isinstance(doc, dict) and "joint_names" not in doc and isinstance(doc.get("trajectory"), dict):
-        doc = doc["trajectory"]
+        doc, fmt = doc["trajectory"], GOAL_FORMAT
     if not isinstance(doc, dict) or "joint_names" not in doc or "points" not in doc:
         raise TrajectoryError(f"{path} is not a JointTrajectory (needs joint_names and points)")
     try:
@@ -106,14 +137,24 @@ def read_ros(path: Path, robot: Robot) -> Trajectory:
         positions = np.array([[float(x) for x in p["positions"]] for p in doc["points"]], dtype=np.float64)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise TrajectoryError(f"{path}: malformed JointTrajectory points ({exc})") from None
-    if positions.ndim != 2 or positions.shape[1] != len(names):
+    return points_trajectory(path, robot, names, times, positions, {**meta, "format": fmt})
+
+
+def points_trajectory(path: Path, robot: Robot, names: list[str], times: np.ndarray, positions: np.ndarray,
+                      meta: dict[str, Any]) -> Trajectory:
+    """The robot's Trajectory of a JointTrajectory's points: ``times`` (N,) s, ``positions`` (N, len(names)) rad.
+
+    Robot joints the message does not name hold the stand pose; ``meta`` gains the joints missing and
+    ignored and ``source_path``.
+    """
+    if positions.ndim != 2 or positions.shape != (times.size, len(names)):
         raise TrajectoryError(f"{path}: every point needs one position per joint name")
     index, missing, ignored = select_joints(robot, names, str(path))
     angles = np.tile(robot.stand_pose, (times.size, 1))
     for j, name in enumerate(robot.joint_names):
         if name in index:
             angles[:, j] = positions[:, index[name]]
-    meta.update({"format": FORMAT, "missing_joints": missing, "ignored_joints": ignored, "source_path": str(path)})
+    meta = {**meta, "missing_joints": missing, "ignored_joints": ignored, "source_path": str(path)}
     try:
         return Trajectory(robot.joint_names, np.round(times, 9), angles, meta)
     except TrajectoryError as exc:
