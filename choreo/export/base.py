@@ -219,7 +219,7 @@ def named_robot(path: Path) -> str | None:
             head = fh.read(_PEEK_BYTES).decode("utf-8", errors="replace")
         if suffix == ".bin":  # the sidecar: {"choreo": {... "robot": ...}, ...}
             name = json.loads(head).get("choreo", {}).get("robot")
-        elif suffix == ".json":  # a NAOqi file names its robot before the rest
+        elif suffix in (".json", ".mcap"):  # a NAOqi file names its robot first; a bag in its metadata message
             match = _JSON_ROBOT.search(head)
             name = match.group(1) if match else None
         else:

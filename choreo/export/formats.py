@@ -4,7 +4,8 @@ A :class:`Format` entry is everything :mod:`choreo.export` needs to know about o
 
 - ``name``: what ``--format`` and :attr:`ExportPlan.format` call it; ``aliases``: other names
   ``--format`` accepts (an extension without its dot, or ``motion`` for OP2);
-- ``extensions``: the file extensions it is picked by (lower case, the first is the default);
+- ``extensions``: the file extensions it is picked by (lower case, the first is the default; the
+  longest one a file name ends with wins, so ``show.goal.yaml`` is ``ros-goal`` and ``show.yaml`` ``ros``);
 - ``plan(robot, dense, options)``: the exact keys a file would hold and the motion played from
   them (:class:`~choreo.export.base.ExportPlan`), without writing;
 - ``write(path, robot, dance_or_plan, metadata, force, options)``: write the file atomically
@@ -14,7 +15,8 @@ A :class:`Format` entry is everything :mod:`choreo.export` needs to know about o
   (may raise OSError, ValueError or AttributeError); ``None`` where ``read`` needs no robot.
 
 The order of :data:`TABLE` is the order of the supported-format lists in messages. The formats
-themselves live one per module (``naoqi``, ``choregraphe``, ``op2``, ``csvfile``, ``ros``, ``npzfile``).
+themselves live one per module (``naoqi``, ``choregraphe``, ``op2``, ``csvfile``, ``ros`` (with
+``ros-goal``), ``rosbag``, ``npzfile``).
 
 ======================  ============  =====================================================
 format                  extensions    robot runtime
@@ -24,6 +26,8 @@ format                  extensions    robot runtime
 ``op2``                 .bin          ROBOTIS OP2 motion_4096.bin action pages
 ``csv``                 .csv          time_s + one column per joint (rad)
 ``ros``                 .yaml .yml    ROS 2 trajectory_msgs/JointTrajectory
+``ros-goal``            .goal.yaml    ROS 2 control_msgs/action/FollowJointTrajectory goal
+``rosbag``              .mcap         ROS 2 bag (MCAP): JointTrajectory + JointState stream
 ``choreo``              .npz          choreo's own dense dance
 ======================  ============  =====================================================
 """
@@ -40,6 +44,7 @@ import choreo.export.naoqi as naoqi
 import choreo.export.npzfile as npzfile
 import choreo.export.op2 as op2
 import choreo.export.ros as ros
+import choreo.export.rosbag as rosbag
 from choreo.errors import ExportError
 from choreo.export.base import ExportPlan, ExportResult, robot_named_in_text
 from choreo.export.keyframes import DEFAULT_TOLERANCE_RAD
@@ -94,6 +99,14 @@ TABLE: tuple[Format, ...] = (
            plan=lambda robot, dense, o: ros.plan_ros(robot, dense),
            write=lambda path, robot, dance, meta, force, o: ros.write_ros(path, robot, dance, meta, force),
            read=ros.read_ros, aliases=("yaml", "yml")),
+    Format(ros.GOAL_FORMAT, (".goal.yaml",), "ROS 2 control_msgs/action/FollowJointTrajectory goal",
+           plan=lambda robot, dense, o: ros.plan_ros_goal(robot, dense),
+           write=lambda path, robot, dance, meta, force, o: ros.write_ros_goal(path, robot, dance, meta, force),
+           read=ros.read_ros, aliases=("goal",)),
+    Format(rosbag.FORMAT, (".mcap",), "ROS 2 bag (MCAP): JointTrajectory + JointState stream",
+           plan=lambda robot, dense, o: rosbag.plan_rosbag(robot, dense),
+           write=lambda path, robot, dance, meta, force, o: rosbag.write_rosbag(path, robot, dance, meta, force),
+           read=rosbag.read_rosbag, robot_name=rosbag.robot_named_in_bag, aliases=("mcap",)),
     Format(npzfile.FORMAT, (".npz",), "choreo's own dense dance",
            plan=lambda robot, dense, o: npzfile.plan_npz(robot, dense),
            write=lambda path, robot, dance, meta, force, o: npzfile.write_npz(path, robot, dance, meta, force),
@@ -119,9 +132,10 @@ def entry_for(path: Path, format: str | None = None) -> Format:
         if entry is None:
             raise ExportError(f"unknown format '{format}'; supported: {supported()}")
         return entry
-    suffix = Path(path).suffix.lower()
-    for entry in TABLE:
-        if suffix in entry.extensions:
-            return entry
+    name, suffix = Path(path).name.lower(), Path(path).suffix.lower()
+    matches = [(len(x), entry) for entry in TABLE for x in entry.extensions
+               if name.endswith(x) and len(name) > len(x)]
+    if matches:
+        return max(matches, key=lambda match: match[0])[1]
     raise ExportError(f"{path}: no format for extension '{suffix or '(none)'}'; supported: {supported()} "
                       "(or pass --format)")
