@@ -55,7 +55,7 @@ SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[Healt
 KINDS = ("noise", "smooth", "constant", "spikes", "nan", "out_of_range", "steps")
 META = {"completion_ratio": 0.97, "verified": True, "repaired": 2, "seed": 11, "song_file": "song.mp3",
         "song_sha256": "ab" * 32}
-NAO_FORMATS = ("naoqi", "choregraphe", "csv", "ros", "choreo")
+NAO_FORMATS = ("naoqi", "choregraphe", "csv", "ros", "ros-goal", "rosbag", "choreo")
 OP2_FORMATS = ("op2", "csv", "ros", "choreo")
 SPEED_TOL = 1e-6
 
@@ -231,20 +231,46 @@ def check_op2_file(robot: Robot, path: Path, start_page: int, end_s: float) -> N
             assert pages[i][20] == 0  # an empty page
 
 
-def check_grid_file(robot: Robot, fmt: str, path: Path) -> None:
+def bag_messages(path: Path) -> dict[str, list[tuple[str, int, object]]]:
+    """Every message of a bag by topic, ``(type, bag time ns, message)``, read with rosbags' own Reader."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    out: dict[str, list[tuple[str, int, object]]] = {}
+    with Reader(path) as reader:
+        for connection, stamp, raw in reader.messages():
+            out.setdefault(connection.topic, []).append(
+                (connection.msgtype, stamp, store.deserialize_cdr(raw, connection.msgtype)))
+    return out
+
+
+def grid_table(fmt: str, path: Path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Joint names, times and angles of a csv, ros, ros-goal or rosbag file, parsed without choreo."""
     if fmt == "csv":
         lines = [line for line in path.read_text().splitlines() if not line.startswith("#")]
         header = lines[0].split(",")
         table = np.array([[float(x) for x in line.split(",")] for line in lines[1:]])
-        names, times, angles = header[1:], table[:, 0], table[:, 1:]
         assert header[0] == "time_s"
-    else:
-        doc = yaml.safe_load(path.read_text())
-        names = doc["joint_names"]
-        times = np.array([p["time_from_start"]["sec"] + 1e-9 * p["time_from_start"]["nanosec"] for p in doc["points"]])
-        angles = np.array([p["positions"] for p in doc["points"]])
-        assert all(len(p["velocities"]) == len(names) for p in doc["points"])
-        assert isinstance(doc["header"]["stamp"]["sec"], int)
+        return header[1:], table[:, 0], table[:, 1:]
+    if fmt == "rosbag":
+        ((_, _, message),) = bag_messages(path)["/joint_trajectory"]
+        times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in message.points])
+        return list(message.joint_names), times, np.array([p.positions for p in message.points])
+    doc = yaml.safe_load(path.read_text())
+    if fmt == "ros-goal":
+        assert doc["path_tolerance"] == [] and doc["goal_tolerance"] == []
+        assert doc["goal_time_tolerance"] == {"sec": 0, "nanosec": 0}
+        doc = doc["trajectory"]
+    names = doc["joint_names"]
+    times = np.array([p["time_from_start"]["sec"] + 1e-9 * p["time_from_start"]["nanosec"] for p in doc["points"]])
+    assert all(len(p["velocities"]) == len(names) for p in doc["points"])
+    assert isinstance(doc["header"]["stamp"]["sec"], int)
+    return names, times, np.array([p["positions"] for p in doc["points"]])
+
+
+def check_grid_file(robot: Robot, fmt: str, path: Path) -> None:
+    names, times, angles = grid_table(fmt, path)
     period = robot.config.control_period_s
     assert np.allclose(times / period, np.round(times / period), atol=1e-6)
     for i, name in enumerate(names):
@@ -260,7 +286,7 @@ def check_file(robot: Robot, fmt: str, path: Path, result, song: str | None = ME
         check_xar_file(robot, path, song)
     elif fmt == "op2":
         check_op2_file(robot, path, result.details["start_page"], result.plan.dense.duration_s)
-    elif fmt in ("csv", "ros"):
+    elif fmt in ("csv", "ros", "ros-goal", "rosbag"):
         check_grid_file(robot, fmt, path)
     else:
         back = Trajectory.load(path)
@@ -440,6 +466,9 @@ def test_refuses_unsafe_dance_and_writes_nothing(nao: Robot, op2: Robot, tmp_pat
 
 def test_format_choice(nao: Robot, tmp_path: Path) -> None:
     assert format_for(Path("a.JSON")) == "naoqi" and format_for(Path("a.yml")) == "ros"
+    assert format_for(Path("a.goal.yaml")) == "ros-goal" and format_for(Path("a.Goal.YAML")) == "ros-goal"
+    assert format_for(Path("goal.yaml")) == "ros" and format_for(Path("a.MCAP")) == "rosbag"
+    assert format_for(Path("a.txt"), "mcap") == "rosbag" and format_for(Path("a.yaml"), "goal") == "ros-goal"
     assert format_for(Path("a.txt"), "xar") == "choregraphe"
     with pytest.raises(ChoreoError, match="supported: naoqi"):
         format_for(Path("dance.mp4"))
@@ -501,7 +530,7 @@ def test_plan_is_bound_to_its_format_and_robot(nao: Robot, op2: Robot, tmp_path:
 
 def test_read_dance_without_robot_uses_the_file(nao: Robot, tmp_path: Path) -> None:
     dense = smooth_dance(nao, 2.0, 1, 0.2, 0.5)
-    for fmt in ("naoqi", "choregraphe", "csv", "ros"):
+    for fmt in ("naoqi", "choregraphe", "csv", "ros", "ros-goal", "rosbag"):
         path = tmp_path / f"d{ext(fmt)}"
         result = write_dance(path, nao, dense)
         assert np.allclose(read_dance(path).angles, result.played.angles, atol=1e-7)
