@@ -7,8 +7,9 @@ motion the robot would play, so ``choreo simulate`` accepts it. ``plan_export`` 
 keys and the played motion without writing, so a dance can be verified in simulation first.
 
 Each function looks the format up in the one table, :data:`choreo.export.formats.TABLE` (naoqi
-.json, choregraphe .xar, op2 .bin, csv .csv, ros .yaml/.yml, choreo .npz: one module each), and
-hands the work to that entry; nothing here knows a format by name.
+.json, choregraphe .xar, op2 .bin, csv .csv, ros .yaml/.yml, ros-goal .goal.yaml, rosbag .mcap,
+choreo .npz: one module each, ros-goal beside ros), and hands the work to that entry; nothing here
+knows a format by name.
 """
 
 from __future__ import annotations
