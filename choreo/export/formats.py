@@ -12,7 +12,8 @@ A :class:`Format` entry is everything :mod:`choreo.export` needs to know about o
   (:class:`~choreo.export.base.ExportResult`);
 - ``read(path, robot)``: the motion the robot plays from the file (a :class:`~choreo.motion.trajectory.Trajectory`);
 - ``robot_name(path)``: the robot the file's metadata names, for reading without ``--robot``
-  (may raise OSError, ValueError or AttributeError); ``None`` where ``read`` needs no robot.
+  (may raise OSError, ValueError or AttributeError, or TrajectoryError for a bag it cannot read);
+  ``None`` where ``read`` needs no robot.
 
 The order of :data:`TABLE` is the order of the supported-format lists in messages. The formats
 themselves live one per module (``naoqi``, ``choregraphe``, ``op2``, ``csvfile``, ``ros`` (with

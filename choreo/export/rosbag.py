@@ -28,6 +28,7 @@ import functools
 import io
 import os
 import struct
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -91,10 +92,10 @@ def _write_bag(target: Path, name: str, message: dict[str, Any], metadata_text: 
         bag = folder / (name or "dance")
         with Writer(bag, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP) as writer:
             meta = writer.add_connection(METADATA_TOPIC, STRING, typestore=store)
-            plan = writer.add_connection(TRAJECTORY_TOPIC, JOINT_TRAJECTORY, typestore=store)
+            trajectory = writer.add_connection(TRAJECTORY_TOPIC, JOINT_TRAJECTORY, typestore=store)
             states = writer.add_connection(STATES_TOPIC, JOINT_STATE, typestore=store)
             writer.write(meta, 0, store.serialize_cdr(store.types[STRING](data=metadata_text), STRING))
-            writer.write(plan, 0, store.serialize_cdr(_trajectory_message(store, message), JOINT_TRAJECTORY))
+            writer.write(trajectory, 0, store.serialize_cdr(_trajectory_message(store, message), JOINT_TRAJECTORY))
             for stamp_ns, state in _joint_states(store, message):
                 writer.write(states, stamp_ns, store.serialize_cdr(state, JOINT_STATE))
         (mcap,) = bag.glob("*.mcap")
@@ -113,7 +114,7 @@ def _trajectory_message(store: Any, message: dict[str, Any]) -> Any:
                                    points=points)
 
 
-def _joint_states(store: Any, message: dict[str, Any]) -> Any:
+def _joint_states(store: Any, message: dict[str, Any]) -> Iterator[tuple[int, Any]]:
     """``(bag time ns, JointState)`` for each point: stamped with its time from start."""
     state, empty = store.types[JOINT_STATE], np.empty(0, dtype=np.float64)
     names = list(message["joint_names"])
