@@ -33,7 +33,8 @@ def dance_command(
                                 help="Output file; the extension picks the format (show.pml: the Choregraphe "
                                      "project folder show/, with the song)."),
     format: str = typer.Option(None, "--format", "-f",
-                               help="naoqi, choregraphe, choregraphe-project, op2, csv, ros or choreo."),
+                               help="naoqi, choregraphe, choregraphe-project, op2, csv, ros, ros-goal, rosbag "
+                                    "or choreo."),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="Model checkpoint (default: the robot's)."),
     seed: int = typer.Option(0, "--seed", help="Random seed, recorded in the file."),
     force: bool = typer.Option(False, "--force", help="Overwrite the output; export even if unverified."),

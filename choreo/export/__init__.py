@@ -8,8 +8,9 @@ keys and the played motion without writing, so a dance can be verified in simula
 ``check_output`` refuses an output that could not be written before that work is done.
 
 Each function looks the format up in the one table, :data:`choreo.export.formats.TABLE` (naoqi
-.json, choregraphe .xar, choregraphe-project .pml, op2 .bin, csv .csv, ros .yaml/.yml, choreo .npz:
-one module each), and hands the work to that entry; nothing here knows a format by name.
+.json, choregraphe .xar, choregraphe-project .pml, op2 .bin, csv .csv, ros .yaml/.yml, ros-goal
+.goal.yaml, rosbag .mcap, choreo .npz: one module each, ros-goal beside ros), and hands the work to
+that entry; nothing here knows a format by name.
 """
 
 from __future__ import annotations

@@ -53,13 +53,7 @@ from choreo.training.data import TrainingDance
 from choreo.training.losses import BetaRule, discriminator_loss, generator_loss, mean_similarity, stability_loss
 from choreo.training.networks import Optimizers, build_discriminator, build_generator, default_device, gate_parameters
 from choreo.training.replay import ReplayBuffer
-from choreo.training.report import (
-    EpochRecord,
-    training_summary,
-    write_metrics_log,
-    write_plot,
-    write_reliability_plot,
-)
+from choreo.training.report import EpochRecord, training_summary, write_metrics_log, write_plot, write_reliability_plot
 from choreo.training.tensors import DanceTensors
 from choreo.training.windows import WindowBatch, adapt_range, blend_toward, build_windows, perturb, sample_windows
 
@@ -320,8 +314,7 @@ class Trainer:
                                            models=[None] * len(trajs) + [m for _, m in margin])
         clock.lap("simulate")
         rollouts = self._label(batch, results[:len(trajs)], results[len(trajs):])
-        d_accuracy, held_out = self._held_out(rollouts.slots)  # on the new windows before D learns them
-        d_auc = self._keep_held_out(held_out)
+        d_accuracy, d_auc = self._held_out(rollouts.slots)  # on the new windows before D learns them
         d_loss = self._train_discriminator(rollouts.slots)
         clock.lap("discriminator")
         loss = self._generator_loss(outs, batch)
@@ -482,9 +475,9 @@ class Trainer:
         gate_share = self.config.gate_lr_after_stable if self.progress.stable_epochs > 0 else 1.0
         self.opt.set_g_rates(gate_share, self.progress.step_scale)
 
-    def _held_out(self, slots: np.ndarray) -> tuple[float, np.ndarray]:
+    def _held_out(self, slots: np.ndarray) -> tuple[float, float]:
         """D on buffer ``slots`` it has not been fitted to: its per-frame accuracy (threshold 0.5) and
-        its predictions as a :func:`choreo.training.fall_prediction.histogram` (2, BINS)."""
+        ROC AUC; the predictions join the pool of the last ``D_VALIDATION_EPOCHS`` epochs."""
         self.D.eval()
         with torch.no_grad():
             x, y, m = self.buffer.batch(slots, self.device)
@@ -492,14 +485,8 @@ class Trainer:
             acc = float((((logits > 0).float() == y).float() * m).sum() / m.sum().clamp_min(1))
             hist = fall_prediction.histogram(torch.sigmoid(logits).cpu().numpy(), y.cpu().numpy(), m.cpu().numpy())
         self.D.train()
-        return acc, hist
-
-    def _keep_held_out(self, hist: np.ndarray) -> float:
-        """Pool this epoch's held-out ``hist`` with the last ones (``D_VALIDATION_EPOCHS``); its own AUC."""
-        pool = self.progress.d_histograms
-        pool.append(hist.tolist())
-        del pool[:-D_VALIDATION_EPOCHS]
-        return fall_prediction.auc_from_histogram(hist)
+        self.progress.d_histograms = [*self.progress.d_histograms, hist.tolist()][-D_VALIDATION_EPOCHS:]
+        return acc, fall_prediction.auc_from_histogram(hist)
 
     def _train_discriminator(self, recent: np.ndarray) -> float:
         """``d_steps`` steps of Eq. 10 on batches of the ``recent`` slots and replayed ones; the mean loss."""
