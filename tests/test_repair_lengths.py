@@ -112,6 +112,6 @@ def test_choreo_dance_repairs_a_robot_whose_legs_cannot_save_it(biped, falling_m
 def test_a_dance_still_falling_when_the_rounds_run_out_is_refused_and_not_written(biped, falling_model, tmp_path):
     out = tmp_path / "dance.csv"
     with pytest.raises(VerificationError, match="nothing was written") as refused:
-        make_dance(_song(tmp_path / "song.wav"), biped, out, checkpoint=falling_model, max_repair_rounds=5)
+        make_dance(_song(tmp_path / "song.wav"), biped, out, checkpoint=falling_model, max_repair_rounds=2)
     assert refused.value.exit_code == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == ["song.wav"]

@@ -19,6 +19,8 @@ from choreo.robot.model import Robot
 
 LOWER_BODY_CHAINS = ("left_leg", "right_leg", "spine")
 UPPER_BODY_CHAINS = ("left_arm", "right_arm", "head")
+GLOBAL_ROUNDS = 4
+"""Verifications kept for the global stage (its full attenuation and three bisections, to 0.125)."""
 
 
 @dataclass
@@ -92,7 +94,7 @@ def repair(
     verify: Callable[[Trajectory], SimulationResult],
     make_safe: Callable[[Trajectory], Trajectory] = lambda t: t,
     max_rounds: int = 12,
-    local_rounds: int = 4,
+    local_rounds: int = 8,
     lead_s: float = 1.5,
     fade_s: float = 0.5,
 ) -> RepairResult:
@@ -102,9 +104,11 @@ def repair(
     ``make_safe`` re-applies the safety limits after each change, and may change the dance's length
     (its ramps lengthen it, resampling may shorten it): each attenuation is weighted on the times of
     the dance it changes. First up to ``local_rounds`` local fixes (legs towards the stand pose just
-    before each fall); if the robot still falls, a bisection on one attenuation applied from the
-    first trouble spot to the end, legs first, then the whole body. At most ``max_rounds``
-    verifications in all.
+    before each fall, two strengths a spot; a dance on a servo ensemble falls at one spot after
+    another); if the robot still falls, or falls again at a spot whose legs are already at the
+    stand pose, a bisection on one attenuation applied from the first trouble spot to the end, legs
+    first, then the whole body (``GLOBAL_ROUNDS`` verifications are kept for it). At most
+    ``max_rounds`` verifications in all.
     """
     legs = _joint_mask(robot, LOWER_BODY_CHAINS)
     if not legs.any():
@@ -115,7 +119,8 @@ def repair(
         return RepairResult(trajectory, result, 0, False, history)
     attempt = _Attempts(verify, history)
     state = _Progress(trajectory, result, float(result.fall_time_s))
-    _repair_locally(robot, state, attempt, legs, make_safe, min(local_rounds, max_rounds), lead_s, fade_s)
+    local = min(local_rounds, max(max_rounds - GLOBAL_ROUNDS, min(4, max_rounds)))
+    _repair_locally(robot, state, attempt, legs, make_safe, local, lead_s, fade_s)
     if state.result.fell:
         _repair_globally(robot, state, attempt, legs, make_safe, max_rounds, lead_s, fade_s)
     return RepairResult(state.current, state.result, attempt.rounds, True, history)
@@ -125,12 +130,15 @@ def _repair_locally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np
                     make_safe: Callable[[Trajectory], Trajectory], max_rounds: int, lead_s: float,
                     fade_s: float) -> None:
     """Pull the ``legs`` (J,) bool towards the stand pose in a window before each fall, stronger each
-    time the robot falls again within the same 2 s, while ``attempt`` has made fewer than ``max_rounds``."""
+    time the robot falls again within the same 2 s, while ``attempt`` has made fewer than ``max_rounds``
+    and no spot has fallen with its legs fully pulled (local fixes cannot help there)."""
     strength: dict[int, float] = {}
     while state.result.fell and attempt.rounds < max_rounds:
         t_f = float(state.result.fall_time_s)
         state.first_fall_s = min(state.first_fall_s, t_f)
         key = int(t_f // 2.0)  # falls within the same 2 s are the same trouble spot
+        if strength.get(key, 0.0) >= 1.0:
+            return
         amount = min(1.0, strength.get(key, 0.0) + 0.5)
         strength[key] = amount
         start = max(0.0, t_f - lead_s * (1.0 + amount))
