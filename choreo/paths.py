@@ -1,4 +1,17 @@
-"""Where choreo finds its data: built-in robots and checkpoints, the user directory, shared data."""
+"""Where choreo finds its data: built-in robots and checkpoints, the user directory, the cache, shared data.
+
+- Imported robots and trained checkpoints: :func:`choreo_home` (``$CHOREO_HOME``, else
+  ``$XDG_DATA_HOME/choreo``, ``~/.local/share/choreo``), in ``robots/`` and ``checkpoints/``.
+- The cache (music features, prepared datasets): :func:`cache_dir`, ``$CHOREO_CACHE``, else
+  ``$CHOREO_HOME/cache`` when ``CHOREO_HOME`` is set, else the user cache folder of :mod:`platformdirs`
+  (``$XDG_CACHE_HOME/choreo``, ``~/.cache/choreo`` on Linux; ``~/Library/Caches/choreo`` on macOS).
+- The shared data (reference dances and robots): :func:`shared_dir`, ``$CHOREO_SHARED``.
+
+``CHOREO_HOME`` moves everything choreo writes, the cache too, so one variable isolates a test run or a
+second installation; ``CHOREO_CACHE`` moves the cache alone. The cache used to live in
+``$XDG_DATA_HOME/choreo/cache``: one left there is not read (it is only a cache: what it held is
+computed again when needed) and may be deleted.
+"""
 
 from __future__ import annotations
 
@@ -48,11 +61,17 @@ def user_checkpoints_dir() -> Path:
 
 
 def cache_dir() -> Path:
-    """Cache folder (music features, prepared datasets)."""
+    """Cache folder (music features, prepared datasets): ``$CHOREO_CACHE``, else ``$CHOREO_HOME/cache``
+    when ``CHOREO_HOME`` is set, else ``platformdirs.user_cache_dir("choreo")`` (``$XDG_CACHE_HOME/choreo``,
+    ``~/.cache/choreo`` on Linux)."""
     env = os.environ.get("CHOREO_CACHE")
     if env:
         return Path(env).expanduser()
-    return choreo_home() / "cache"
+    if os.environ.get("CHOREO_HOME"):
+        return choreo_home() / "cache"
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("choreo", appauthor=False))
 
 
 def shared_dir() -> Path:
