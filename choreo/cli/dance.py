@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from choreo.cli.app import console, emit_json
+from choreo.cli.app import complete_robot, console, emit_json
 from choreo.cli.progress import StageBar
 from choreo.errors import ChoreoError
 
@@ -28,7 +28,8 @@ STAGE_LABELS = {
 @commands.command("dance")
 def dance_command(
     song: Path = typer.Argument(..., help="The song (mp3, wav, flac, ogg, m4a)."),
-    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots').",
+                              autocompletion=complete_robot),
     export: Path = typer.Option(..., "--export", "-o",
                                 help="Output file; the extension picks the format (show.pml: the Choregraphe "
                                      "project folder show/, with the song)."),

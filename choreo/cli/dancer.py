@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from choreo.cli.app import console, emit_json
+from choreo.cli.app import complete_robot, console, emit_json
 from choreo.errors import ChoreoError
 from choreo.fileio import check_output_path
 
@@ -17,7 +17,8 @@ commands = typer.Typer()
 @commands.command("retarget")
 def retarget_command(
     dance: Path = typer.Argument(..., help="Human dance: a Tang 2018 DANCE_* folder or a .bvh file."),
-    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots').",
+                              autocompletion=complete_robot),
     out: Path = typer.Option(..., "--out", "-o", help="Output dance file (.npz)."),
     joint_map: Path | None = typer.Option(None, "--joint-map", help="TOML map of human joints to BVH joint names."),
     audio: Path | None = typer.Option(None, "--audio", help="The song that goes with the motion (BVH)."),
@@ -67,7 +68,8 @@ def retarget_command(
 @commands.command("prepare")
 def prepare_command(
     dataset: Path = typer.Argument(..., help="Dataset folder (Tang 2018 DANCE_* folders) or one sequence folder."),
-    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots').",
+                              autocompletion=complete_robot),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (one .npz per sequence + index.json)."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),

@@ -8,7 +8,7 @@ from typing import Any
 
 import typer
 
-from choreo.cli.app import console, emit_json
+from choreo.cli.app import complete_robot, console, emit_json
 
 #: This module's commands; choreo.cli.main joins them into the one app.
 commands = typer.Typer()
@@ -79,7 +79,8 @@ def _progress():
 
 @commands.command("train")
 def train_command(
-    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots').",
+                              autocompletion=complete_robot),
     data: list[Path] = typer.Option(..., "--data", "-d",
                                     help="Dataset folder (Tang 2018 DANCE_* folders), one sequence folder, or a "
                                          "'choreo prepare' output. Repeat for several."),
@@ -184,7 +185,8 @@ def _run_with_progress(trainer: Any, robot: str, folder: Path) -> dict[str, Any]
 @commands.command("evaluate")
 def evaluate_command(
     data: list[Path] = typer.Argument(..., help="Dataset folders, sequence folders or 'choreo prepare' outputs."),
-    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots').",
+                              autocompletion=complete_robot),
     checkpoint: Path | None = typer.Option(
         None, "--checkpoint", "-c", help="model.pt or its folder (default: your trained model, else the shipped one)."),
     threads: int | None = typer.Option(None, "--threads", min=1, help="Simulation threads (default: all cores)."),

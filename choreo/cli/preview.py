@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from choreo.cli.app import console, emit_json
+from choreo.cli.app import complete_robot, console, emit_json
 from choreo.cli.progress import StageBar
 from choreo.errors import ChoreoError
 from choreo.fileio import check_output_path
@@ -54,7 +54,8 @@ class VideoStages:
 def preview_command(
     dance: Path | None = typer.Argument(
         None, help="Dance file (.npz or any format choreo exports); omit it to see the robot turn in its stand pose."),
-    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots').",
+                              autocompletion=complete_robot),
     output: Path | None = typer.Option(None, "--output", "-o", help="MP4 to write."),
     audio: Path | None = typer.Option(
         None, "--audio", "--song",

@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from choreo.cli.app import console, emit_json
+from choreo.cli.app import complete_robot, complete_user_robot, console, emit_json
 from choreo.paths import builtin_robots_dir
 
 if TYPE_CHECKING:
@@ -58,7 +58,8 @@ def robots_command(json_out: bool = typer.Option(False, "--json", help="Print a 
 
 @commands.command("remove-robot")
 def remove_robot_command(
-    name: str = typer.Argument(..., help="The imported robot to delete (see 'choreo robots')."),
+    name: str = typer.Argument(..., help="The imported robot to delete (see 'choreo robots').",
+                               autocompletion=complete_user_robot),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Delete a robot imported with 'choreo add-robot' (built-in robots cannot be removed). Asks nothing."""
@@ -81,7 +82,8 @@ SERVO_MODELS = ("nominal", "ensemble")
 @commands.command("simulate")
 def simulate_command(
     dance: Path = typer.Argument(..., help="Dance file (.npz or any format choreo exports)."),
-    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots')."),
+    robot: str = typer.Option(..., "--robot", "-r", help="Robot name (see 'choreo robots').",
+                              autocompletion=complete_robot),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
     per_frame: bool = typer.Option(False, "--per-frame", help="Include F_t for every frame in the JSON."),
     servos: str = typer.Option("nominal", "--servos",
