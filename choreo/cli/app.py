@@ -9,6 +9,7 @@ robot folders alone (no robot is loaded, nothing is compiled, nothing is fetched
 from __future__ import annotations
 
 import json
+import math
 import sys
 from typing import Any
 
@@ -28,9 +29,27 @@ state = {"debug": False}
 
 
 def emit_json(obj: Any) -> None:
-    """Print one JSON document on stdout."""
-    sys.stdout.write(json.dumps(obj, indent=2, default=str) + "\n")
+    """Print one JSON document on stdout (each command's shape: docs/json.md, docs/schemas/).
+
+    Strict JSON: a figure that is undefined (NaN, such as the motion ratio of a dance whose human
+    reference does not move) or infinite is ``null``; numpy values are plain numbers and lists; anything else
+    JSON has no type for (a path) is its ``str``."""
+    sys.stdout.write(json.dumps(json_safe(obj), indent=2, default=str, allow_nan=False) + "\n")
     sys.stdout.flush()
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with non-finite floats as None and numpy scalars and arrays as Python numbers and lists, in
+    dicts, lists and tuples."""
+    if type(obj).__module__ == "numpy" and hasattr(obj, "tolist"):  # a numpy scalar or array
+        obj = obj.tolist()
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
 
 
 def complete_robot(incomplete: str) -> list[str]:

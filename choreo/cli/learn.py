@@ -134,7 +134,7 @@ def train_command(
     summary = _run_with_progress(trainer, bot.name, folder)
     files = training_files(folder)
     if json_out:
-        emit_json({"robot": bot.name, "out": str(folder), "files": {k: str(v) for k, v in files.items()}, **summary})
+        emit_json(train_json(bot.name, folder, summary))
         return
     verdict = "" if summary["dancehat_stable"] else ", [red]not yet stable[/red]"
     console.print(
@@ -147,6 +147,15 @@ def train_command(
         if line:
             console.print(f"  {line}")
     console.print("  ".join(f"{k}: {v}" for k, v in files.items()))
+
+
+def train_json(robot: str, folder: Path, summary: dict[str, Any]) -> dict[str, Any]:
+    """What ``choreo train --json`` prints: the robot, the checkpoint folder and its files, and the
+    training summary (:func:`choreo.training.report.training_summary`; docs/json.md)."""
+    from choreo.training.state import training_files
+
+    files = training_files(folder)
+    return {"robot": robot, "out": str(folder), "files": {k: str(v) for k, v in files.items()}, **summary}
 
 
 def _fall_prediction_line(figures: dict[str, Any] | None) -> str:
