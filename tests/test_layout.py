@@ -183,7 +183,7 @@ def test_one_timer_and_one_seeding():
 #: import each other.
 BASE = {"choreo", "choreo.errors", "choreo.paths", "choreo.fileio", "choreo.inputs", "choreo.logs",
         "choreo.runtime", "choreo.signal"}
-FLOORS = (("robot", "music", "human"), ("motion",), ("body", "export", "retarget", "importer"),
+FLOORS = (("robot", "music", "human"), ("motion",), ("body", "export", "retarget", "importer", "report"),
           ("model", "preview", "nao"), ("training",), ("dance",), ("cli",), ("__main__",))
 
 
