@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["PreviewOptions", "PreviewResult", "render_still", "render_video"]
+__all__ = ["PreviewOptions", "PreviewResult", "render_still", "render_stills", "render_video"]
 
 
 def __getattr__(name: str) -> Any:

@@ -183,13 +183,31 @@ def render_still(robot: Robot, trajectory: Trajectory | None, output: Path, at_s
     backend = gl.select_backend()
     plan = _plan(robot, trajectory, np.array([float(at_s)]), options, video=False)
     loop_start = time.perf_counter()
-    with _FrameMaker(robot, plan, options, channels="rgb") as maker:
-        frame = maker.frame(0) if maker.top_down else np.flipud(maker.frame(0))
-    buffer = io.BytesIO()
-    Image.fromarray(frame).save(buffer, format="PNG")
-    write_bytes_atomic(output, buffer.getvalue(), force=force)
+    write_bytes_atomic(output, _pngs(robot, plan, options)[0], force=force)
     finished = time.perf_counter()
     return _result(robot, plan, options, output, "png", 1, finished - loop_start, finished - started, backend)
+
+
+def render_stills(robot: Robot, trajectory: Trajectory, times_s: np.ndarray,
+                  options: PreviewOptions = PreviewOptions()) -> list[bytes]:
+    """PNG bytes of the frames at ``times_s`` (N,) s of one playback (as the video shows them: the
+    physics unless ``options.kinematic``, with the overlays); nothing is written."""
+    options.check()
+    times = np.clip(np.asarray(times_s, dtype=np.float64), 0.0, trajectory.duration_s)
+    gl.select_backend()
+    return _pngs(robot, _plan(robot, trajectory, times, options, video=False), options)
+
+
+def _pngs(robot: Robot, plan: _Plan, options: PreviewOptions) -> list[bytes]:
+    """Every frame of ``plan`` as PNG bytes."""
+    out = []
+    with _FrameMaker(robot, plan, options, channels="rgb") as maker:
+        for i in range(plan.times.size):
+            frame = maker.frame(i) if maker.top_down else np.flipud(maker.frame(i))
+            buffer = io.BytesIO()
+            Image.fromarray(frame).save(buffer, format="PNG")
+            out.append(buffer.getvalue())
+    return out
 
 
 # --- planning ------------------------------------------------------------------------------------
