@@ -168,17 +168,14 @@ def write_reliability_plot(path: Path, histograms: list[list[list[int]]], title:
     plt.close(fig)
 
 
-def write_plot(path: Path, history: list[dict[str, Any]], title: str = "DanceHAT training") -> None:
-    """A PNG of MSE (top) and BCE (bottom) against the epoch; nothing is written for an empty history."""
-    if not history:
-        return
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    from matplotlib import pyplot as plt
+def training_figure(history: list[dict[str, Any]], title: str = "DanceHAT training"):  # -> matplotlib Figure
+    """MSE (top) and BCE (bottom) against the epoch, stable epochs shaded green, pre-training grey;
+    a matplotlib ``Figure`` (no pyplot: ``choreo evaluate --report`` draws it into a page)."""
+    from matplotlib.figure import Figure
 
     epochs = [h["epoch"] for h in history]
-    fig, (ax_mse, ax_bce) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    fig = Figure(figsize=(8, 5.5))
+    ax_mse, ax_bce = fig.subplots(2, 1, sharex=True)
     ax_mse.plot(epochs, [h["mse"] for h in history], color="tab:blue", lw=1.2)
     ax_mse.set_ylabel("MSE loss (rad$^2$)")
     ax_mse.set_yscale("log")
@@ -195,6 +192,13 @@ def write_plot(path: Path, history: list[dict[str, Any]], title: str = "DanceHAT
         ax.grid(alpha=0.3)
     ax_mse.set_title(f"{title} (green: stable epochs, grey: pre-training on L_sim)")
     fig.tight_layout()
+    return fig
+
+
+def write_plot(path: Path, history: list[dict[str, Any]], title: str = "DanceHAT training") -> None:
+    """A PNG of :func:`training_figure`; nothing is written for an empty history."""
+    if not history:
+        return
+    fig = training_figure(history, title)
     with atomic_path(Path(path), suffix=".png", force=True) as tmp:  # redrawn every epoch
         fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
