@@ -156,7 +156,8 @@ def evaluation_page(model: ModelCheckpoint, result: dict[str, Any] | None = None
     sections += _table_sections(result) if result is not None else _ablation_sections(ablation)
     sections.append(_training(model))
     title = f"{model.robot}: " + ("Table II" if result is not None else "the stages' ablation")
-    return render_page(title, sections, subtitle=f"{len(which['per_dance'])} dances, checkpoint "
+    n = len(which["per_dance"])
+    return render_page(title, sections, subtitle=f"{n} dance{'' if n == 1 else 's'}, checkpoint "
                        f"{model.path.parent.name + '/' + model.path.name if model.path else '-'}",
                        footer=f"choreo {choreo.__version__}; made offline, no network needed to view it")
 
