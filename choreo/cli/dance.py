@@ -42,6 +42,11 @@ def dance_command(
                                help="ensemble: the dance must stand on the robot's servo ensemble (its own servo "
                                     "model and variants across the servos' plausible figures); nominal: on its "
                                     "own servo model only (faster)."),
+    page: Path = typer.Option(None, "--report",
+                              help="Also write an HTML page of the dance (verdict, joint angles with the beats, fall "
+                                   "margin, preview stills), viewable offline."),
+    page_video: Path = typer.Option(None, "--report-video",
+                                    help="With --report: also render the preview MP4 here and show it on the page."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
     verbose: bool = typer.Option(False, "--verbose", "-v",
                                  help="Print the time of each stage, and the libraries' warnings."),
@@ -54,11 +59,15 @@ def dance_command(
     quiet_libraries(verbose)
     if verify not in ("ensemble", "nominal"):
         raise ChoreoError(f"--verify must be 'ensemble' or 'nominal', not {verify!r}")
+    _check_page_options(page, page_video, force)  # before any work
     bot = load_robot(robot)
     labels = {**STAGE_LABELS, "write": f"writing {export}"}
     with StageBar(console, labels, quiet=json_out, lines=True) as bar:
         report = make_dance(song, bot, export, format=format, checkpoint=checkpoint, seed=seed, force=force,
                             progress=bar, verify=verify)
+    if page is not None:
+        _write_page(page, page_video, bot, song, report, force, quiet=json_out)
+        report.extra["report"] = str(page)
     if json_out:
         emit_json(report.to_dict())
         return
@@ -76,3 +85,35 @@ def dance_command(
         for stage, seconds in report.timings_s.items():
             console.print(f"  {stage:<13} {seconds:7.3f} s")
         console.print(f"  {'total':<13} {total:7.3f} s")
+
+
+def _check_page_options(page: Path | None, video: Path | None, force: bool) -> None:
+    """``--report`` and ``--report-video``: their paths checked before the dance is made."""
+    from choreo.dance.page import check_page_inputs
+    from choreo.fileio import check_output_path
+
+    if page is None:
+        if video is not None:
+            raise ChoreoError("--report-video needs --report PAGE.html (the page that shows it)")
+        return
+    check_page_inputs(page, force)
+    if video is not None:
+        if video.suffix.lower() != ".mp4":
+            raise ChoreoError(f"--report-video {video}: the preview is an MP4; give a name ending in .mp4")
+        check_output_path(video, force)
+
+
+def _write_page(page: Path, video: Path | None, bot, song: Path, report, force: bool, quiet: bool) -> None:
+    """The dance's page (:func:`choreo.dance.page.write_dance_page`), after its preview video if asked."""
+    from choreo.dance.page import write_dance_page
+
+    if video is not None:
+        from choreo.export.for_robot import read_dance_for
+        from choreo.preview import PreviewOptions, render_video
+
+        if not quiet:
+            console.print(f"rendering {video}")
+        render_video(bot, read_dance_for(bot, report.output)[0], video, PreviewOptions(audio=song), force=force)
+    if not quiet:
+        console.print(f"writing {page}")
+    write_dance_page(page, bot, report.output, force=force, song=song, video=video, run=report)

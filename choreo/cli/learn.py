@@ -33,8 +33,14 @@ def _stage_levels(text: str) -> tuple[str, ...]:
         raise typer.BadParameter(str(exc), param_hint="--stages") from None
 
 
-def _print_ablation(bot, dances, model, levels: tuple[str, ...], threads: int | None, json_out: bool) -> None:
-    """``choreo evaluate --stages``: G-only and DanceHAT at each stage level (table or JSON)."""
+def _say_page(page: Path, json_out: bool) -> None:
+    if not json_out:
+        console.print(f"wrote {page}")
+
+
+def _print_ablation(bot, dances, model, levels: tuple[str, ...], threads: int | None,
+                    json_out: bool) -> dict[str, Any]:
+    """``choreo evaluate --stages``: G-only and DanceHAT at each stage level (table or JSON); returns the ablation."""
     from rich.console import Console
     from rich.table import Table
 
@@ -43,7 +49,7 @@ def _print_ablation(bot, dances, model, levels: tuple[str, ...], threads: int | 
     result = ablation(bot, dances, model, levels, nthread=threads)
     if json_out:
         emit_json(result)
-        return
+        return result
     table = Table("stages", "method", "MSE rad²", "completion", "beat align", "motion ratio",
                   title=f"{bot.name}: stages' ablation, {len(dances)} dances")
     for level, row in result["levels"].items():
@@ -56,6 +62,7 @@ def _print_ablation(bot, dances, model, levels: tuple[str, ...], threads: int | 
     screen.print(table)
     screen.print("MSE to the training targets p^H (the retargeted human dance, feet flat); levels: docs/training.md, "
                  "*The stages' ablation*.")
+    return result
 
 
 def _progress():
@@ -196,6 +203,10 @@ def evaluate_command(
     stages: str | None = typer.Option(
         None, "--stages", help="Instead: the stages' ablation, G-only and DanceHAT at each of these levels "
                                "(comma-separated: none, support, planting, balance, all; docs/training.md)."),
+    page: Path | None = typer.Option(None, "--report",
+                                     help="Also write an HTML page: the table, completion bars, the robustness or "
+                                          "the ablation, the checkpoint's training curves; viewable offline."),
+    force: bool = typer.Option(False, "--force", help="Overwrite the --report page if it exists."),
 ) -> None:
     """Table II: Direct, G-only and DanceHAT on each dance (MSE, completion ratio, beat alignment, motion
     ratio), and DanceHAT as exported; with --robust N, robustness on N perturbed robots; with --stages, the
@@ -205,19 +216,29 @@ def evaluate_command(
 
     from choreo.logs import quiet_libraries
     from choreo.model.checkpoint import default_checkpoint, load_model
+    from choreo.report.html import check_page_path
     from choreo.robot import load_robot
     from choreo.training.data import load_many
     from choreo.training.evaluate import METHODS, evaluate
+    from choreo.training.evaluation_page import write_evaluation_page
 
     quiet_libraries()
+    if page is not None:
+        check_page_path(page, force)  # before any work
     bot = load_robot(robot)
     model = load_model(checkpoint if checkpoint is not None else default_checkpoint(bot.name), bot)
     levels = _stage_levels(stages) if stages is not None else None
     dances = load_many(list(data), bot)
     if levels is not None:
-        _print_ablation(bot, dances, model, levels, threads, json_out)
+        ablation = _print_ablation(bot, dances, model, levels, threads, json_out)
+        if page is not None:
+            write_evaluation_page(page, model, ablation=ablation, force=force)
+            _say_page(page, json_out)
         return
     result = evaluate(bot, dances, model, nthread=threads, robust=robust, robust_seed=robust_seed)
+    if page is not None:
+        write_evaluation_page(page, model, result, force=force)
+        _say_page(page, json_out)
     if json_out:
         emit_json(result)
         return

@@ -10,13 +10,13 @@ from collections.abc import Iterator
 
 import typer
 
-from choreo.cli import add_robot, dance, dancer, features, learn, play, preview, robots
+from choreo.cli import add_robot, dance, dancer, features, learn, play, preview, report, robots
 from choreo.cli.app import app, state
 from choreo.errors import ChoreoError, Terminated
 from choreo.fileio import DISK_FULL_ERRNOS
 
 # the order of `choreo --help`
-for _module in (robots, features, preview, play, dancer, add_robot, learn, dance):
+for _module in (robots, features, preview, play, dancer, add_robot, learn, dance, report):
     app.add_typer(_module.commands)
 
 # typer >= 0.26 vendors click (typer._click) and no longer depends on it: reach click's classes through
