@@ -290,13 +290,16 @@ class Trainer:
     def _gate_stands(self, body: float, legs: float) -> bool:
         """Set G's gate to the shares ``body`` and ``legs`` (:func:`choreo.training.start.set_gate`),
         then whether MuJoCo keeps the robot standing through every training dance and stability
-        song as G generates it."""
+        song as G generates it, on the nominal servos and the margin variants (a stable epoch's test)."""
         start.set_gate(self.G, self.legs, body, legs)
         with torch.no_grad():
             outs = [self.G(f)[0] for f in self.data.features + self.data.stability_features]
             dances = [(o + shift).cpu().numpy().astype(np.float64) for o, shift in zip(outs, self._stabilizer_shifts(outs))]
         trajectories = [Trajectory.from_fps(self.robot.joint_names, a) for a in dances]
-        return all(not r.fell for r in self.simulator.play_many(trajectories))
+        margin = self._on_margin(trajectories)  # the start must be stable as the epochs count it
+        results = self.simulator.play_many(trajectories + [t for t, _ in margin],
+                                           models=[None] * len(trajectories) + [m for _, m in margin])
+        return all(not r.fell for r in results)
 
     def adversarial_epoch(self) -> dict[str, Any]:
         """One epoch of the adversarial phase (module docstring, steps a-d); returns its metrics record."""
