@@ -15,6 +15,7 @@ from conftest import DATA
 from choreo.body.support import leg_mask
 from choreo.model.checkpoint import load_model
 from choreo.motion.simulation import Simulator
+from choreo.motion.trajectory import Trajectory
 from choreo.robot import Robot
 from choreo.training import start
 from choreo.training.config import TrainConfig
@@ -166,7 +167,7 @@ def test_an_epoch_is_stable_only_if_the_whole_dances_also_stand_on_the_margin_se
     _, stab_outs = trainer.generate_for_training()
     batch = trainer._sample_windows(stab_outs)
     trajs = batch.trajectories(heavy.joint_names)
-    margin = trainer._on_margin(trajs[:len(batch.full)])
+    margin = trainer.margin.plays(trajs[:len(batch.full)])
     assert len(margin) == len(batch.full) and all(scene is not None for _, scene in margin)
     results = trainer.simulator.play_many(trajs)
     assert not any(r.fell for r in results[:len(batch.full)])  # the start stands on the nominal servos
@@ -174,3 +175,12 @@ def test_an_epoch_is_stable_only_if_the_whole_dances_also_stand_on_the_margin_se
     assert fallen[0].fell
     assert trainer._label(batch, results, []).stable
     assert not trainer._label(batch, results, fallen).stable  # one fall on a margin variant: not stable
+    # a stable epoch becomes the kept model only if its dances stand on the best_margin_servos variants too
+    toppling = Trajectory.from_fps(heavy.joint_names, np.where(leg_mask(heavy), heavy.stand_pose, dance.angles))
+    rollouts = trainer._label(batch, results, [])
+    assert trainer.margin.stands_for_best(trainer.simulator, trajs[:len(batch.full)])
+    assert not trainer.margin.stands_for_best(trainer.simulator, [toppling])
+    trainer._keep_best(rollouts, 0.1, [toppling])
+    assert trainer.progress.best_key[0] == 0.5  # ranked below any stable epoch that passed
+    trainer._keep_best(rollouts, 0.2, trajs[:len(batch.full)])
+    assert trainer.progress.best_key == (0.0, -1.0, 0.2)  # the robust one wins, though its MSE is higher

@@ -40,6 +40,7 @@ class TrainConfig:
     pose_stability_weight: float = 0.0
     margin_servos: int = 1  # an epoch is stable if the whole dances stand on the nominal servos and on this many
     margin_share: float = 0.5  # ... variants from the robot's plausible servo ranges narrowed to this share
+    best_margin_servos: int = 3  # a stable epoch becomes the kept model only if its dances stand on this many more
     base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
     base_margin: float = 0.5  # the base must stand with this share of the human leg motion on top
     body_share_search: bool = True  # where no base stands with the full motion, bisect the share of it that does
@@ -93,7 +94,7 @@ class TrainConfig:
         d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False,
              "leg_smoothing_s": 0.0, "fade_in_s": 0.0, "gate_start_refine_steps": 0, "leg_limit_fit": False,
              "balance_filter": False, "plant_feet": False, "step_feet": False, "body_share_search": False,
-             "time_limit_s": 0.0, "reaction_limit": False, "fade_body": False, "margin_servos": 0, **d}
+             "time_limit_s": 0.0, "reaction_limit": False, "fade_body": False, "margin_servos": 0, "best_margin_servos": 0, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def stage_config(self, limit_reaction: bool = False) -> StageConfig:

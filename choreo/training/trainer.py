@@ -42,7 +42,6 @@ from choreo.body.stages import build_stages
 from choreo.body.support import leg_mask, support_projector
 from choreo.errors import ChoreoError
 from choreo.model import checkpoint as ckpt
-from choreo.motion.servos import ServoEnsemble, delayed, margin_variants
 from choreo.motion.simulation import Simulator
 from choreo.motion.trajectory import Trajectory
 from choreo.robot.model import Robot
@@ -50,6 +49,7 @@ from choreo.runtime import Stopwatch, seed_everything
 from choreo.training import fall_prediction, start, state
 from choreo.training.config import TrainConfig
 from choreo.training.data import TrainingDance
+from choreo.training.margin import Margin
 from choreo.training.losses import BetaRule, discriminator_loss, generator_loss, mean_similarity, stability_loss
 from choreo.training.networks import Optimizers, build_discriminator, build_generator, default_device, gate_parameters
 from choreo.training.replay import ReplayBuffer
@@ -118,7 +118,7 @@ class Trainer:
         self.progress = state.Progress(last_falls=[None] * (len(dances) + len(self.data.stability_features)))
         self._gate_means = (math.nan, math.nan)  # the gate's mean on the legs and elsewhere, last generated
         self._sim: Simulator | None = None
-        self._margin: ServoEnsemble | None = None  # the margin servo variants, built on first use
+        self.margin = Margin(robot, cfg.margin_servos, cfg.best_margin_servos, cfg.margin_share, cfg.seed)
         if saved is not None:
             self.progress = state.restore(self, saved)
         else:
@@ -296,7 +296,7 @@ class Trainer:
             outs = [self.G(f)[0] for f in self.data.features + self.data.stability_features]
             dances = [(o + shift).cpu().numpy().astype(np.float64) for o, shift in zip(outs, self._stabilizer_shifts(outs))]
         trajectories = [Trajectory.from_fps(self.robot.joint_names, a) for a in dances]
-        margin = self._on_margin(trajectories)  # the start must be stable as the epochs count it
+        margin = self.margin.plays(trajectories)  # the start must be stable as the epochs count it
         results = self.simulator.play_many(trajectories + [t for t, _ in margin],
                                            models=[None] * len(trajectories) + [m for _, m in margin])
         return all(not r.fell for r in results)
@@ -312,7 +312,7 @@ class Trainer:
         batch = self._sample_windows(stab_outs)
         clock.lap("generate")
         trajs = batch.trajectories(self.robot.joint_names)
-        margin = self._on_margin(trajs[:len(batch.full)])
+        margin = self.margin.plays(trajs[:len(batch.full)])
         results = self.simulator.play_many(trajs + [t for t, _ in margin],
                                            models=[None] * len(trajs) + [m for _, m in margin])
         clock.lap("simulate")
@@ -323,7 +323,7 @@ class Trainer:
         loss = self._generator_loss(outs, batch)
         if rollouts.stable:
             self.progress.stable_epochs += 1
-        self._keep_best(rollouts, loss.mse)
+        self._keep_best(rollouts, loss.mse, trajs[:len(batch.full)])
         rolled_back = self._track_stability(rollouts.stable)
         if self.progress.adversarial_done >= self.config.d_warmup_epochs and not rolled_back:
             self._step_generator(loss, rollouts.stable)  # D first learns G-only's dances
@@ -353,15 +353,6 @@ class Trainer:
             variants = np.where(kind[:, None, None] == 0, variants, blended)
         full = [o.detach().cpu().numpy().astype(np.float64) for o in stab_outs]  # the stability songs too
         return WindowBatch(full, win, valid, win_np, variants, kind)
-
-    def _on_margin(self, dances: list[Trajectory]) -> list[tuple[Trajectory, Any]]:
-        """Each of ``dances`` as played on each margin servo variant (its latency applied): (dance, scene)."""
-        if self._margin is None:
-            variants = margin_variants(self.robot, self.config.margin_servos, self.config.margin_share,
-                                       seed=self.config.seed)
-            self._margin = ServoEnsemble(self.robot, variants)
-        return [(delayed(t, v.latency_s), m) for v, m in zip(self._margin.variants, self._margin.models)
-                for t in dances]
 
     def _label(self, batch: WindowBatch, results: list[Any], margin: list[Any]) -> Rollouts:
         """Read MuJoCo's results for ``batch``: the whole dances give the completion ratios, the
@@ -396,11 +387,16 @@ class Trainer:
             bce = stability_loss(prob, mask, beta=torch.ones_like(prob), logits=logits)
         return GeneratorLoss(total, sim_loss, stab, mse_value, float(bce))
 
-    def _keep_best(self, rollouts: Rollouts, mse: float) -> None:
-        """Keep G's state as the "dancehat" model if this epoch beats the best so far: stable first,
-        then the highest completion ratio, then the lowest MSE (the state that made this dance)."""
+    def _keep_best(self, rollouts: Rollouts, mse: float, dances: list[Trajectory]) -> None:
+        """Keep G's state as the "dancehat" model if this epoch beats the best so far: stable first
+        (and, before a stable epoch is kept, its whole ``dances`` must stand on ``best_margin_servos``
+        more variants, else it ranks below every epoch that did), then the highest completion ratio,
+        then the lowest MSE (the state that made this dance)."""
         progress = self.progress
         key = (0.0 if rollouts.stable else 1.0, -float(np.mean(rollouts.completion)), mse)
+        if key[0] == 0.0 and (progress.best_key is None or key < progress.best_key) \
+                and not self.margin.stands_for_best(self.simulator, dances):
+            key = (0.5, *key[1:])
         if progress.best_key is None or key < progress.best_key:
             progress.best_key = key
             progress.best = ckpt.state_to_cpu(self.G.state_dict())
