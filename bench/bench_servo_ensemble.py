@@ -61,7 +61,9 @@ def dance_frames(robot, traj, frames: int | None) -> np.ndarray:
 
 
 def mean_speed(angles: np.ndarray) -> float:
-    return float(np.abs(np.diff(angles, axis=0)).mean() * 100.0)
+    from choreo.training.metrics import mean_joint_speed
+
+    return float(mean_joint_speed(angles, 100.0).mean())
 
 
 def row(robot, name: str, suffix: str, folder: Path) -> dict:

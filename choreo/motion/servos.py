@@ -310,13 +310,19 @@ class ServoEnsemble:
         self.variants = tuple(variants)
         self.models = [None if v.nominal else servo_model(robot, v) for v in self.variants]
 
+    def plays(self, trajectories: list[Trajectory]) -> tuple[list[Trajectory], list[mujoco.MjModel | None]]:
+        """Every trajectory on every member, member by member: the dances (each member's latency
+        applied) and the scenes, as :meth:`Simulator.play_many` takes them."""
+        trajs = [delayed(t, v.latency_s) for v in self.variants for t in trajectories]
+        return trajs, [m for m in self.models for _ in trajectories]
+
     def play(self, simulator: Simulator, trajectory: Trajectory,
              progress: Any = None) -> EnsembleResult:
         """Play ``trajectory`` (its columns in any order) on every member; ``progress`` as
         :meth:`Simulator.play_many`'s."""
         self.robot.check_joint_names(trajectory.joint_names)
-        trajs = [delayed(trajectory, v.latency_s) for v in self.variants]
-        results = simulator.play_many(trajs, progress=progress, models=self.models)
+        trajs, models = self.plays([trajectory])
+        results = simulator.play_many(trajs, progress=progress, models=models)
         return EnsembleResult(tuple(MemberResult(v, r) for v, r in zip(self.variants, results)))
 
 

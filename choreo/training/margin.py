@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from choreo.motion.servos import ServoEnsemble, delayed, margin_variants
+from choreo.motion.servos import ServoEnsemble, margin_variants
 from choreo.motion.simulation import Simulator
 from choreo.motion.trajectory import Trajectory
 from choreo.robot.model import Robot
@@ -28,15 +28,11 @@ class Margin:
     def _ensemble(self, count: int, seed: int) -> ServoEnsemble:
         return ServoEnsemble(self.robot, margin_variants(self.robot, count, self.share, seed=seed))
 
-    @staticmethod
-    def _plays(ensemble: ServoEnsemble, dances: list[Trajectory]) -> list[tuple[Trajectory, Any]]:
-        return [(delayed(t, v.latency_s), m) for v, m in zip(ensemble.variants, ensemble.models) for t in dances]
-
     def plays(self, dances: list[Trajectory]) -> list[tuple[Trajectory, Any]]:
         """Each of ``dances`` as played on each epoch variant (its latency applied): (dance, scene)."""
         if self._epoch is None:
             self._epoch = self._ensemble(self.count, self.seed)
-        return self._plays(self._epoch, dances)
+        return list(zip(*self._epoch.plays(dances)))
 
     def stands_for_best(self, simulator: Simulator, dances: list[Trajectory]) -> bool:
         """Whether ``dances`` stand on every one of the ``best_count`` variants kept for a new best model."""
@@ -44,6 +40,5 @@ class Margin:
             return True
         if self._best is None:
             self._best = self._ensemble(self.best_count, self.seed + 1)
-        plays = self._plays(self._best, dances)
-        results = simulator.play_many([t for t, _ in plays], models=[m for _, m in plays])
-        return not any(r.fell for r in results)
+        trajs, models = self._best.plays(dances)
+        return not any(r.fell for r in simulator.play_many(trajs, models=models))
