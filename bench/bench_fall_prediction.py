@@ -48,20 +48,25 @@ def windows_of(robot, ckpt, dances, count: int, rng: np.random.Generator):
     return win.numpy(), scaled, blended, valid
 
 
-def labels_of(robot, batches, valid) -> list[np.ndarray]:
-    """MuJoCo's F_t (N, W) for each batch of windows (frames past ``valid`` are masked later)."""
+def fall_frames_of(robot, batches, valid, nthread: int | None = None) -> list[np.ndarray]:
+    """MuJoCo's first fallen frame (N,) of each batch of windows (N, W, J), W where it stood; each
+    window is played for its ``valid`` frames on ``nthread`` threads (default: all cores)."""
     from choreo.motion.simulation import Simulator
     from choreo.motion.trajectory import Trajectory
 
     flat = [w[:n] for b in batches for w, n in zip(b, valid)]
-    with Simulator(robot) as sim:
+    with Simulator(robot, nthread=nthread) as sim:
         results = sim.play_many([Trajectory.from_fps(robot.joint_names, a) for a in flat])
     frames = batches[0].shape[1]
-    out = np.zeros((len(flat), frames))
-    for i, r in enumerate(results):
-        first = int(np.argmax(r.fallen)) if r.fell else frames
-        out[i, first:] = 1.0
-    return np.split(out, len(batches))
+    first = np.array([int(np.argmax(r.fallen)) if r.fell else frames for r in results], dtype=np.int64)
+    return np.split(first, len(batches))
+
+
+def labels_of(robot, batches, valid, nthread: int | None = None) -> list[np.ndarray]:
+    """MuJoCo's F_t (N, W) for each batch of windows (frames past ``valid`` are masked later)."""
+    frames = batches[0].shape[1]
+    t = np.arange(frames)[None, :]
+    return [(t >= first[:, None]).astype(float) for first in fall_frames_of(robot, batches, valid, nthread)]
 
 
 def main() -> None:

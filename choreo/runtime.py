@@ -27,6 +27,21 @@ def seed_everything(seed: int, threads: int | None = None) -> None:
     torch.manual_seed(seed)
 
 
+@contextmanager
+def torch_threads(count: int) -> Iterator[None]:
+    """Run a block on ``count`` torch threads, then restore the count. G's float32 results depend
+    on the thread count in their last bits, and a dance near the edge of balance stands or falls
+    on those bits (docs/training.md, *Determinism*)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(max(1, int(count)))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 class Stopwatch:
     """Wall-clock seconds (``time.perf_counter``) per named stage, summed when a stage runs again.
 

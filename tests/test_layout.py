@@ -61,7 +61,7 @@ def test_the_generator_is_the_network_only():
     banned = ("choreo.body.balance", "choreo.body.stepping", "choreo.body.support", "choreo.body.stages", "choreo.model.generate",
               "choreo.training", "choreo.robot", "choreo.motion.simulation")
     assert not _within(imported, banned), imported
-    assert imported <= {"choreo.errors", "choreo.signal"}, imported
+    assert imported <= {"choreo.errors", "choreo.signal", "choreo.runtime"}, imported  # runtime: torch threads
 
 
 def test_signal_is_numpy_only():

@@ -31,6 +31,7 @@ from choreo.training.losses import (
     similarity_loss,
     stability_loss,
 )
+from choreo.training.networks import build_discriminator
 from choreo.training.replay import ReplayBuffer
 from choreo.body.support import leg_mask
 from choreo.training.config import TrainConfig
@@ -121,6 +122,25 @@ def test_generate_in_chunks_equals_one_pass(frames, chunk, seed, smoothing, fade
     chunked = generate_angles(g, f, chunk_frames=chunk)
     assert chunked.shape == (frames, 4)
     np.testing.assert_allclose(chunked, whole, atol=1e-5)
+
+
+def test_generation_gives_the_same_bits_on_any_torch_thread_count(nao):
+    """A dance near the edge of balance stands or falls on G's last float32 bits, which change with
+    torch's thread count: generation runs on GENERATION_THREADS whatever the caller set."""
+    from choreo.model.checkpoint import default_checkpoint, load_model
+
+    g = load_model(default_checkpoint("nao"), nao).generator("dancehat")
+    f = np.random.default_rng(5).normal(size=(2000, 18)).astype(np.float32)
+    before = torch.get_num_threads()
+    try:
+        seen = []
+        for threads in (1, 3):
+            torch.set_num_threads(threads)
+            seen.append(generate_angles(g, f))
+            assert torch.get_num_threads() == threads  # the caller's setting is restored
+        np.testing.assert_array_equal(seen[0], seen[1])
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_motion_gate_reads_the_pose_without_shaping_it():
@@ -318,7 +338,7 @@ def test_tiny_training_losses_move_the_right_way(trained, nao, clip):
     # D fitted the simulated labels: lower BCE on its replay buffer than an untrained D
     slots = np.arange(len(trainer.buffer))
     x, y, m = trainer.buffer.batch(slots)
-    fresh = Discriminator(trainer.D.config, nao.lower, nao.upper, nao.velocity_limit)
+    fresh = build_discriminator(nao, trainer.config, torch.device("cpu"))
     with torch.no_grad():
         assert discriminator_loss(trainer.D.logits(x), y, m) < discriminator_loss(fresh.logits(x), y, m)
     # G's stability gradient lowers D's fall prediction on G's own dance
@@ -682,6 +702,21 @@ def test_replay_buffer_round_trip():
     np.testing.assert_array_equal(again.angles, buf.angles)
     x, y, m = again.batch(np.array([0, 1]))
     assert y.tolist() == [[0, 1, 1], [0, 0, 0]] and m.tolist() == [[1, 1, 1], [1, 1, 0]]
+    assert again.features_of(np.array([0, 1])) is None  # a buffer without features
+
+
+def test_replay_buffer_keeps_each_windows_features():
+    buf = ReplayBuffer(4, 3, 2, features=5)
+    for k in range(3):
+        buf.add(np.full((2, 3, 2), k, np.float32), np.array([3, 2]), np.array([1, 3]),
+                np.full((2, 3, 5), 10 + k, np.float32))
+    with pytest.raises(ValueError, match="5 features"):
+        buf.add(np.zeros((1, 3, 2), np.float32), np.array([3]), np.array([3]))
+    again = ReplayBuffer.from_state(buf.state())
+    feats = again.features_of(np.array([0, 1, 2, 3]))
+    assert feats.shape == (4, 3, 5) and feats[:, 0, 0].tolist() == [12, 12, 11, 11]  # the ring overwrote 0 and 1
+    old = {k: v for k, v in buf.state().items() if k != "features"}  # saved before features existed
+    assert ReplayBuffer.from_state(old).features_of(np.array([0])) is None
 
 
 # --- metrics --------------------------------------------------------------------------------

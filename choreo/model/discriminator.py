@@ -5,9 +5,16 @@ predictor on its hidden state: ``D(p)_t`` in [0, 1] is the predicted probability
 has fallen by frame ``t`` (the paper's F_t, Eq. 1-2). The GRU is one-directional, so like a real
 fall the prediction at ``t`` depends only on the dance up to ``t``.
 
-Inputs per frame (2J): the angles scaled by the joint limits to [-1, 1], and the joint speeds
-(frame differences times the frame rate) divided by each joint's velocity limit. The GRU takes
-one step per ``stride`` frames (their mean input); its prediction holds for those frames.
+Inputs per frame: the angles scaled by the joint limits to [-1, 1] and the joint speeds (frame
+differences times the frame rate) divided by each joint's velocity limit (2J); with
+``DiscriminatorConfig.accel`` the accelerations (second differences) divided by
+:data:`ACCEL_RATE` times the velocity limit (J more); with ``DiscriminatorConfig.support`` the feet's
+and the centre of mass's places from the robot's kinematics
+(:class:`choreo.model.support_features.SupportFeatures`, 9 more). The GRU takes one step per
+``stride`` frames (their mean input); its prediction holds for those frames.
+
+With ``DiscriminatorConfig.hazard`` the predictor gives a fall rate ``h >= 0`` per GRU step and
+``D_t = 1 - exp(-sum_{s <= t} h_s)``: the probability of having fallen can only grow, as F_t does.
 """
 
 from __future__ import annotations
@@ -19,7 +26,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from choreo.model.support_features import SupportFeatures
 from choreo.motion.trajectory import FPS
+
+ACCEL_RATE = 20.0
+"""1/s: an acceleration input is the joint's acceleration over this rate times its velocity limit."""
 
 
 @dataclass(frozen=True)
@@ -32,12 +43,22 @@ class DiscriminatorConfig:
     embed: int = 64
     fps: float = FPS
     stride: int = 2  # frames per GRU step: 2 -> 50 steps/s (NAO's 20 ms command cycle)
+    accel: bool = False  # joint accelerations as inputs too
+    support: bool = False  # the feet's and the CoM's places (SupportFeatures) as inputs too
+    hazard: bool = False  # D_t = 1 - exp(-cumulative fall rate): monotone in t
+
+    @property
+    def inputs(self) -> int:
+        """Inputs per frame."""
+        return (3 if self.accel else 2) * self.joints + (SupportFeatures.size if self.support else 0)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DiscriminatorConfig:
+        # saved before these existed: angles and speeds only, a free logit per frame
+        d = {"accel": False, "support": False, "hazard": False, **d}
         return cls(**d)
 
 
@@ -45,7 +66,8 @@ class Discriminator(nn.Module):
     """D: ``forward(angles (B, T, J)) -> fall probability (B, T)``; :meth:`logits` gives the pre-sigmoid values."""
 
     def __init__(self, config: DiscriminatorConfig, lower: np.ndarray, upper: np.ndarray,
-                 velocity_limit: np.ndarray) -> None:
+                 velocity_limit: np.ndarray, support: SupportFeatures | None = None) -> None:
+        """``support``: the robot's :class:`SupportFeatures`, needed with ``config.support``."""
         super().__init__()
         self.config = config
         J = config.joints
@@ -54,21 +76,51 @@ class Discriminator(nn.Module):
             if arr.shape != (J,):
                 raise ValueError(f"{name} must have shape ({J},)")
             self.register_buffer(name, torch.from_numpy(arr.copy()))
-        self.embed = nn.Sequential(nn.Linear(2 * J, config.embed), nn.SiLU())
+        if config.support and support is None:
+            raise ValueError("a D with support inputs needs the robot's SupportFeatures")
+        self.support = support if config.support else None
+        self.embed = nn.Sequential(nn.Linear(config.inputs, config.embed), nn.SiLU())
         self.gru = nn.GRU(config.embed, config.hidden, num_layers=config.layers, batch_first=True)
         self.predictor = nn.Sequential(nn.Linear(config.hidden, config.hidden // 2), nn.SiLU(),
                                        nn.Linear(config.hidden // 2, 1))
 
-    def inputs(self, angles: torch.Tensor) -> torch.Tensor:
-        """Per-frame inputs (B, T, 2J): limit-normalised angles and velocity-limit-normalised speeds."""
+    def inputs(self, angles: torch.Tensor, support: torch.Tensor | None = None) -> torch.Tensor:
+        """Per-frame inputs (B, T, ``config.inputs``): limit-normalised angles, velocity-limit-normalised
+        speeds, and as configured accelerations and the support features (module docstring);
+        ``support`` (B, T, 9): the support features computed before (:meth:`support_inputs`), for
+        windows whose angles need no gradient."""
         unit = 2 * (angles - self.lower) / (self.upper - self.lower) - 1
-        speed = torch.diff(angles, dim=1, prepend=angles[:, :1]) * self.config.fps / self.velocity_limit
-        return torch.cat([unit, speed], dim=-1)
+        step = torch.diff(angles, dim=1, prepend=angles[:, :1])
+        parts = [unit, step * self.config.fps / self.velocity_limit]
+        if self.config.accel:
+            change = torch.diff(step, dim=1, prepend=step[:, :1])
+            parts.append(change * self.config.fps ** 2 / (ACCEL_RATE * self.velocity_limit))
+        if self.support is not None:
+            parts.append(self.support_inputs(angles) if support is None else support.to(angles.dtype))
+        return torch.cat(parts, dim=-1)
+
+    def support_inputs(self, angles: torch.Tensor) -> torch.Tensor:
+        """The support features (B, T, 9) of each GRU step's mean pose, repeated over its frames (the
+        kinematics once a step, not once a frame: on the held-out windows of
+        ``bench/fit_discriminator.py`` the step's mean input moved by at most 0.005, the features'
+        rms being about 1, and D's and G's steps spend half the time on them)."""
+        B, T, J = angles.shape
+        k = max(1, self.config.stride)
+        pad = (-T) % k
+        padded = torch.cat([angles, angles[:, -1:].expand(B, pad, J)], dim=1) if pad else angles
+        pooled = padded.reshape(B, -1, k, J).mean(dim=2)
+        return self.support(pooled).repeat_interleave(k, dim=1)[:, :T]
 
     def logits(self, angles: torch.Tensor, hidden: torch.Tensor | None = None,
-               return_hidden: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-        """Fall logits (B, T) for angles (B, T, J) rad; optionally continue from / return the GRU state."""
-        x = self.inputs(angles)
+               return_hidden: bool = False,
+               support: torch.Tensor | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """Fall logits (B, T) for angles (B, T, J) rad; optionally continue from / return the GRU state;
+        ``support``: the windows' :meth:`support_inputs`, if computed before."""
+        return self.read(self.inputs(angles, support), hidden, return_hidden)
+
+    def read(self, x: torch.Tensor, hidden: torch.Tensor | None = None,
+             return_hidden: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`logits` from the per-frame inputs (B, T, ``config.inputs``) of :meth:`inputs`."""
         B, T, _ = x.shape
         k = max(1, self.config.stride)
         pad = (-T) % k
@@ -77,6 +129,11 @@ class Discriminator(nn.Module):
         x = x.reshape(B, -1, k, x.shape[-1]).mean(dim=2)  # one GRU step per k frames
         h, state = self.gru(self.embed(x), hidden)
         out = self.predictor(h)[..., 0]
+        if self.config.hazard:  # cumulative rate H_t; logit(1 - exp(-H)) = H + log(1 - exp(-H))
+            if hidden is not None:
+                raise ValueError("a hazard D reads whole windows (no continued state)")
+            cumulative = torch.cumsum(nn.functional.softplus(out), dim=1).clamp_min(1e-6)
+            out = cumulative + torch.log(-torch.expm1(-cumulative))
         out = out.repeat_interleave(k, dim=1)[:, :T]
         return (out, state) if return_hidden else out
 
@@ -89,7 +146,10 @@ class Discriminator(nn.Module):
     @classmethod
     def from_state(cls, config: dict[str, Any], state: dict[str, torch.Tensor]) -> Discriminator:
         cfg = DiscriminatorConfig.from_dict(config)
-        d = cls(cfg, state["lower"].numpy(), state["upper"].numpy(), state["velocity_limit"].numpy())
+        support = None
+        if cfg.support:
+            support = SupportFeatures(state["support.parent"].shape[0], state["support.joint_body"].shape[0], cfg.joints)
+        d = cls(cfg, state["lower"].numpy(), state["upper"].numpy(), state["velocity_limit"].numpy(), support)
         d.load_state_dict(state)
         d.eval()
         return d

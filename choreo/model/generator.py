@@ -26,6 +26,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from choreo.errors import ChoreoError
+from choreo.runtime import torch_threads
 from choreo.signal import gaussian_kernel
 
 FEATURE_DIM = 18
@@ -304,12 +305,20 @@ class Generator(nn.Module):
         return g
 
 
+GENERATION_THREADS = 1
+"""torch threads of :func:`generate_angles`: as many as a training on a machine of up to 4 cores uses
+(:meth:`choreo.training.config.TrainConfig.resolved_torch_threads`), so its dances are the ones it judged."""
+
+
 def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 3000) -> np.ndarray:
     """Angles (T, J) float64 rad for features (T, F) of a whole song, in bounded memory.
 
     The song is cut into chunks of ``chunk_frames`` frames (rounded to the stride), each computed
     with :attr:`Generator.context_frames` of music on both sides, so the result equals one pass.
     These are G's own angles; :func:`choreo.model.generate.dance_angles` adds the model-based stages.
+    G runs on :data:`GENERATION_THREADS` torch thread(s) whatever the caller's setting, so a
+    checkpoint makes the same dance, bit for bit, on every CPU (its float32 rounding changes with
+    the thread count, and so can whether a dance near the edge stands).
     """
     features = np.asarray(features, dtype=np.float32)
     if features.ndim != 2 or features.shape[1] != model.config.feature_dim:
@@ -330,7 +339,7 @@ def generate_angles(model: Generator, features: np.ndarray, chunk_frames: int = 
     was_training = model.training
     model.eval()
     try:
-        with torch.no_grad():
+        with torch.no_grad(), torch_threads(GENERATION_THREADS):
             for start in range(0, T, chunk):
                 stop = min(T, start + chunk)
                 lo = max(0, start - ctx)  # a multiple of s, since start and ctx are

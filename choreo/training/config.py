@@ -78,6 +78,7 @@ class TrainConfig:
     epsilon: float = 1e-3
     channels: int = 64
     d_hidden: int = 64
+    d_support: bool = True  # D also reads the feet's and the CoM's places from the robot's kinematics
     threads: int = 0  # MuJoCo threads; 0: all cores
     torch_threads: int = 0  # 0: 1 on machines with up to 4 cores, else min(4, cores / 2); fixed at the start
 
@@ -90,8 +91,8 @@ class TrainConfig:
         # saved before these existed: a constant pre-training rate, no gate yield, no rollback, no leg
         # filter, no fade-in, no start bisection, the joint-by-joint clip, no balance filter, feet not planted,
         # no body share search, no time limit, no reaction limit, the legs alone faded in,
-        # stable on the nominal servos alone
-        d = {"pretrain_lr_end": 1.0, "gate_yields_when_falling": False, "fall_rollback": False,
+        # stable on the nominal servos alone, D on joint angles and speeds alone
+        d = {"pretrain_lr_end": 1.0, "d_support": False, "gate_yields_when_falling": False, "fall_rollback": False,
              "leg_smoothing_s": 0.0, "fade_in_s": 0.0, "gate_start_refine_steps": 0, "leg_limit_fit": False,
              "balance_filter": False, "plant_feet": False, "step_feet": False, "body_share_search": False,
              "time_limit_s": 0.0, "reaction_limit": False, "fade_body": False, "margin_servos": 0, "best_margin_servos": 0, **d}

@@ -17,6 +17,7 @@ import torch
 from choreo.body.support import leg_mask
 from choreo.model.discriminator import Discriminator, DiscriminatorConfig
 from choreo.model.generator import Generator, GeneratorConfig
+from choreo.model.support_features import SupportFeatures
 from choreo.motion.trajectory import FPS
 from choreo.robot.model import Robot
 from choreo.training.config import TrainConfig
@@ -48,8 +49,17 @@ def build_generator(robot: Robot, config: TrainConfig, dances: list[TrainingDanc
 
 
 def build_discriminator(robot: Robot, config: TrainConfig, device: torch.device) -> Discriminator:
-    return Discriminator(DiscriminatorConfig(joints=robot.dof, hidden=config.d_hidden), robot.lower, robot.upper,
-                         robot.velocity_limit).to(device)
+    """A new D for ``robot``, ``d_hidden`` wide; with ``d_support`` it also reads the feet's and the
+    CoM's places (:class:`choreo.model.support_features.SupportFeatures`) where the robot names its
+    feet and its joints are hinges and slides (else D reads angles and speeds alone)."""
+    support = None
+    if config.d_support:
+        try:
+            support = SupportFeatures.from_robot(robot)
+        except ValueError:
+            support = None
+    d_config = DiscriminatorConfig(joints=robot.dof, hidden=config.d_hidden, support=support is not None)
+    return Discriminator(d_config, robot.lower, robot.upper, robot.velocity_limit, support).to(device)
 
 
 def gate_parameters(G: Generator) -> list[torch.nn.Parameter]:

@@ -2,7 +2,9 @@
 
 Each item is a window of joint angles (W, J) (float32, rad), the number of valid frames (the
 rest is padding) and the first fallen frame (``W`` or more: it never fell), so F_t = 1(t >= fall)
-(:func:`choreo.training.losses.fall_labels`).
+(:func:`choreo.training.losses.fall_labels`); optionally per-frame features (W, K) computed once from
+the angles when the window is stored (D's support features: its kinematics once per window, not
+once per fitting step).
 The buffer is a ring: the oldest items are replaced first. Its arrays go into the training state
 so a resumed training sees exactly the same labelled dances.
 """
@@ -18,13 +20,15 @@ from choreo.training.losses import fall_labels
 
 
 class ReplayBuffer:
-    """Ring buffer of ``capacity`` windows of ``frames`` x ``joints`` angles with fall labels."""
+    """Ring buffer of ``capacity`` windows of ``frames`` x ``joints`` angles with fall labels and
+    ``features`` per-frame features (0: none)."""
 
-    def __init__(self, capacity: int, frames: int, joints: int) -> None:
+    def __init__(self, capacity: int, frames: int, joints: int, features: int = 0) -> None:
         self.capacity = int(capacity)
         self.frames = int(frames)
         self.joints = int(joints)
         self.angles = np.zeros((self.capacity, self.frames, self.joints), dtype=np.float32)
+        self.features = np.zeros((self.capacity, self.frames, int(features)), dtype=np.float32)
         self.valid = np.zeros(self.capacity, dtype=np.int64)
         self.fall = np.zeros(self.capacity, dtype=np.int64)
         self.size = 0
@@ -33,10 +37,16 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, angles: np.ndarray, valid: np.ndarray, fall: np.ndarray) -> np.ndarray:
-        """Store windows (N, W, J); returns their slot indices (N,)."""
+    def add(self, angles: np.ndarray, valid: np.ndarray, fall: np.ndarray,
+            features: np.ndarray | None = None) -> np.ndarray:
+        """Store windows (N, W, J) (and their features (N, W, K) if the buffer keeps K > 0); returns
+        their slot indices (N,)."""
         n = angles.shape[0]
         slots = (self.cursor + np.arange(n)) % self.capacity
+        if self.features.shape[-1]:
+            if features is None or features.shape != (n, self.frames, self.features.shape[-1]):
+                raise ValueError(f"this buffer keeps {self.features.shape[-1]} features per frame of each window")
+            self.features[slots] = features
         self.angles[slots] = angles
         self.valid[slots] = valid
         self.fall[slots] = fall
@@ -52,6 +62,10 @@ class ReplayBuffer:
         mask = (t < self.valid[slots][:, None]).astype(np.float32)
         return (torch.from_numpy(self.angles[slots]).to(device), labels.to(device),
                 torch.from_numpy(mask).to(device))
+
+    def features_of(self, slots: np.ndarray, device: torch.device | str = "cpu") -> torch.Tensor | None:
+        """The stored features (B, W, K) of ``slots`` as a float32 tensor; None if the buffer keeps none."""
+        return torch.from_numpy(self.features[slots]).to(device) if self.features.shape[-1] else None
 
     def sample(self, rng: np.random.Generator, count: int, recent: np.ndarray | None = None) -> np.ndarray:
         """``count`` slots: half from ``recent`` (this epoch's windows) if given, the rest uniform over the buffer."""
@@ -74,12 +88,16 @@ class ReplayBuffer:
             "angles": torch.from_numpy(self.angles[:n].copy()),
             "valid": torch.from_numpy(self.valid[:n].copy()),
             "fall": torch.from_numpy(self.fall[:n].copy()),
+            "features": torch.from_numpy(self.features[:n].copy()),
         }
 
     @classmethod
     def from_state(cls, state: dict[str, Any]) -> ReplayBuffer:
-        buf = cls(state["capacity"], state["frames"], state["joints"])
+        features = state.get("features")  # saved before features existed: none
+        buf = cls(state["capacity"], state["frames"], state["joints"], 0 if features is None else features.shape[-1])
         n = int(state["size"])
+        if features is not None:
+            buf.features[:n] = features.numpy()
         buf.angles[:n] = state["angles"].numpy()
         buf.valid[:n] = state["valid"].numpy()
         buf.fall[:n] = state["fall"].numpy()

@@ -113,7 +113,8 @@ class Trainer:
         self.G = build_generator(robot, cfg, dances, self.device)
         self.D = build_discriminator(robot, cfg, self.device)
         self.opt = Optimizers.build(self.G, self.D, cfg)
-        self.buffer = ReplayBuffer(cfg.buffer_size, cfg.ramp_frames + cfg.window_frames, robot.dof)
+        self.buffer = ReplayBuffer(cfg.buffer_size, cfg.ramp_frames + cfg.window_frames, robot.dof,
+                                   features=self.D.support.size if self.D.support is not None else 0)
         self.data = DanceTensors.build(dances, self.stand, cfg, self.device, self.G.smooth)
         self.progress = state.Progress(last_falls=[None] * (len(dances) + len(self.data.stability_features)))
         self._gate_means = (math.nan, math.nan)  # the gate's mean on the legs and elsewhere, last generated
@@ -364,7 +365,9 @@ class Trainer:
         progress.last_falls = [None if not r.fell else int(np.argmax(r.fallen)) for r in full_res]
         falls = np.array([int(np.argmax(r.fallen)) if r.fell else frames for r in win_res], dtype=np.int64)
         all_windows = np.concatenate([batch.angles, batch.variants], axis=0).astype(np.float32)
-        slots = self.buffer.add(all_windows, np.concatenate([batch.valid, batch.valid]), falls)
+        support = None if self.D.support is None else \
+            self.D.support_inputs(torch.from_numpy(all_windows).to(self.device)).detach().cpu().numpy()
+        slots = self.buffer.add(all_windows, np.concatenate([batch.valid, batch.valid]), falls, support)
         stood = falls[len(batch.angles):] >= frames
         progress.leg_scale = adapt_range(progress.leg_scale, stood[batch.kind == 0], 0.02, 1.5)
         progress.blend_share = adapt_range(progress.blend_share, stood[batch.kind == 1], 0.02, 1.0)
@@ -480,7 +483,7 @@ class Trainer:
         self.D.eval()
         with torch.no_grad():
             x, y, m = self.buffer.batch(slots, self.device)
-            logits = self.D.logits(x)
+            logits = self.D.logits(x, support=self.buffer.features_of(slots, self.device))
             acc = float((((logits > 0).float() == y).float() * m).sum() / m.sum().clamp_min(1))
             hist = fall_prediction.histogram(torch.sigmoid(logits).cpu().numpy(), y.cpu().numpy(), m.cpu().numpy())
         self.D.train()
@@ -493,7 +496,7 @@ class Trainer:
         for _ in range(self.config.d_steps):
             slots = self.buffer.sample(self.rng, self.config.d_batch, recent=recent)
             x, y, m = self.buffer.batch(slots, self.device)
-            loss = discriminator_loss(self.D.logits(x), y, m)
+            loss = discriminator_loss(self.D.logits(x, support=self.buffer.features_of(slots, self.device)), y, m)
             self.opt.d.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(self.D.parameters(), self.config.grad_clip)
