@@ -105,6 +105,10 @@ def train_command(
                                    help="Let the feet step where G's go (choreo.body.stepping; the shipped OP2 model): nearer "
                                         "the dancer than planted feet (the shipped NAO model), but it falls more "
                                         "on new songs (docs/training.md; a new training only)."),
+    stages: str = typer.Option("all", "--stages",
+                               help="'all': G's gate and the model-based stages after it (the shipped models); "
+                                    "'none': the paper's method alone, G and D (docs/training.md, *Paper mode*; "
+                                    "a new training only)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
     force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
     seed: int = typer.Option(0, "--seed", help="Random seed (the same seed gives the same model)."),
@@ -123,21 +127,27 @@ def train_command(
     from choreo.training.state import check_training_folder, training_files
     from choreo.training.trainer import TrainConfig, Trainer
 
+    if stages not in ("all", "none"):
+        raise typer.BadParameter(f"'{stages}' is not a training's stages; give 'all' or 'none'", param_hint="--stages")
+    if stages == "none" and step_feet:
+        raise typer.BadParameter("--step-feet is a stage; --stages none trains without stages", param_hint="--stages")
     quiet_libraries()
     bot = load_robot(robot)
     folder = out if out is not None else user_checkpoints_dir() / bot.name
     check_training_folder(folder, bot, resume=resume, force=force)  # before the data is prepared
     dances = load_many(list(data), bot)
     options = {"pretrain_epochs": pretrain_epochs, "channels": channels}
-    config = TrainConfig(seed=seed, leg_target_smoothing=smooth_leg_targets, step_feet=step_feet,
-                         **{k: v for k, v in options.items() if v is not None})
+    make = TrainConfig.paper if stages == "none" else TrainConfig
+    config = make(seed=seed, leg_target_smoothing=smooth_leg_targets, step_feet=step_feet,
+                  **{k: v for k, v in options.items() if v is not None})
     trainer = Trainer(bot, dances, folder, config=config, resume=resume, epochs=epochs, threads=threads,
                       time_limit_s=None if time_limit is None else 60.0 * time_limit)
     start = trainer.progress
     share = f"; {start.start_note}" if start.start_note else ""
+    how = "the paper's method: G and D, no gate, no stages" if trainer.config.is_paper else \
+        f"base pose {100 * start.base_fraction:.0f} % of the way to the human posture{share}"
     console.print(f"{bot.name}: {len(dances)} dances, {sum(d.duration_s for d in dances):.1f} s of music; "
-                  f"base pose {100 * start.base_fraction:.0f} % of the way to the human posture{share}; "
-                  f"checkpoints in {folder}")
+                  f"{how}; checkpoints in {folder}")
     summary = _run_with_progress(trainer, bot.name, folder)
     files = training_files(folder)
     if json_out:

@@ -41,6 +41,8 @@ class TrainConfig:
     margin_servos: int = 1  # an epoch is stable if the whole dances stand on the nominal servos and on this many
     margin_share: float = 0.5  # ... variants from the robot's plausible servo ranges narrowed to this share
     best_margin_servos: int = 3  # a stable epoch becomes the kept model only if its dances stand on this many more
+    amplitude_gate: bool = True  # G scales its motion about a base pose by a learned gate (choreo.model.generator)
+    base_search: bool = True  # MuJoCo picks that base pose and the gate's start (choreo.training.start)
     base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
     base_margin: float = 0.5  # the base must stand with this share of the human leg motion on top
     body_share_search: bool = True  # where no base stands with the full motion, bisect the share of it that does
@@ -81,6 +83,25 @@ class TrainConfig:
     d_support: bool = True  # D also reads the feet's and the CoM's places from the robot's kinematics
     threads: int = 0  # MuJoCo threads; 0: all cores
     torch_threads: int = 0  # 0: 1 on machines with up to 4 cores, else min(4, cores / 2); fixed at the start
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> TrainConfig:
+        """The paper's method alone (``choreo train --stages none``): G is the network without the
+        amplitude gate, fitted to p^H and pushed by D (Eq. 9-11); no stages after G, no base pose or
+        gate start searched in MuJoCo, no fade-in, leg filter or limit fit in G, no rollback of G
+        after a fall. MuJoCo labels D's windows and judges the epochs (stable, the margin, the kept
+        model), as the paper's training does."""
+        paper = dict(amplitude_gate=False, base_search=False, double_support=False, plant_feet=False,
+                     balance_filter=False, step_feet=False, reaction_limit=False, body_share_search=False,
+                     fall_rollback=False, gate_yields_when_falling=False, fade_in_s=0.0, fade_body=False,
+                     leg_smoothing_s=0.0, leg_limit_fit=False, gate_start_refine_steps=0)
+        return cls(**{**paper, **overrides})
+
+    @property
+    def is_paper(self) -> bool:
+        """Whether nothing but G and D shapes the dances (:meth:`paper`)."""
+        return not (self.amplitude_gate or self.base_search or self.stage_config().any or self.fall_rollback
+                    or self.fade_in_s > 0 or self.leg_smoothing_s > 0 or self.leg_limit_fit)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

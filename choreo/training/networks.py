@@ -42,7 +42,8 @@ def build_generator(robot: Robot, config: TrainConfig, dances: list[TrainingDanc
     g_config = GeneratorConfig(joints=robot.dof, channels=config.channels,
                                leg_smoothing=config.leg_smoothing_s * FPS, fade_in=config.fade_in_s * FPS,
                                filter_after_clip=config.leg_filter_after_clip, gate_kernel=config.gate_kernel,
-                               leg_limit_fit=config.leg_limit_fit, fade_body=config.fade_body)
+                               leg_limit_fit=config.leg_limit_fit, fade_body=config.fade_body,
+                               amplitude_gate=config.amplitude_gate)
     G = Generator(g_config, robot.lower, robot.upper, mean, std, init_pose=stand, base_pose=stand).to(device)
     G.set_smoothed_joints(leg_mask(robot))  # a no-op filter when leg_smoothing_s is 0
     return G

@@ -132,6 +132,8 @@ class Trainer:
     def _start_at_base_pose(self) -> None:
         """Close G's gate onto the base pose of :func:`choreo.training.start.choose_base_pose`, its
         leg motion through the support map there (``double_support``; a stepping G keeps the feet's moves)."""
+        if not self.config.base_search:  # the paper's G: no base pose, no gate
+            return
         begin = time.perf_counter()
         choice = start.choose_base_pose(self.robot, self.dances, self.config, self.G, self.simulator)
         progress = self.progress
@@ -283,8 +285,9 @@ class Trainer:
         """Keep G-only, then start the gate where G's own dances stand
         (:func:`choreo.training.start.find_gate_start`)."""
         self.progress.g_only = ckpt.state_to_cpu(self.G.state_dict())
-        found = start.find_gate_start(self.G, self.legs, self.config, self._gate_stands,
-                                      body_share=self.progress.body_share, leg_margin=self.progress.leg_margin)
+        found = None if not self.config.base_search or self.G.gate_head is None else start.find_gate_start(
+            self.G, self.legs, self.config, self._gate_stands, body_share=self.progress.body_share,
+            leg_margin=self.progress.leg_margin)
         if found is not None:
             self.progress.leg_gate_start, self.progress.body_gate_start = found
 
@@ -539,11 +542,3 @@ class Trainer:
     def summary(self) -> dict[str, Any]:
         """The training's outcome so far (:func:`choreo.training.report.training_summary`)."""
         return training_summary(self.progress, self.robot.name, [d.name for d in self.dances], self.config)
-
-
-def train(robot: Robot, dances: list[TrainingDance], out_dir: Path, config: TrainConfig | None = None,
-          resume: bool = False, callback: Callable[[dict[str, Any]], None] | None = None,
-          device: torch.device | str | None = None) -> dict[str, Any]:
-    """Train DanceHAT for ``robot`` on ``dances``; checkpoints in ``out_dir``. Returns the summary."""
-    trainer = Trainer(robot, dances, out_dir, config=config, device=device, resume=resume)
-    return trainer.run(callback)
