@@ -14,8 +14,8 @@ human dance) and labelled by MuJoCo (its :func:`fall_frames_of`):
   ``bench/bench_fall_prediction.py`` measures by default (``W_7 W_14 W_22``, 96 windows, seed 0),
   ``other`` the five other Waltz sequences (``W_8 W_15 W_20 W_23 W_25``, 96 windows, seed 1).
 
-Each set is cached in ``--cache`` (``$CHOREO_DFIT_CACHE``, else ``fit_discriminator/`` in choreo's cache) as .npz: the window angles, valid frames,
-first fallen frames and kinds. Each variant (:data:`VARIANTS`: a D config and a fitting recipe)
+Each set is cached in ``--cache`` (``$CHOREO_DFIT_CACHE``, else ``fit_discriminator/`` in choreo's
+cache) as .npz: the window angles, valid frames, first fallen frames and kinds. Each variant (:data:`VARIANTS`: a D config and a fitting recipe)
 is fitted from scratch on the fitting set and judged on both held-out sets: the per-frame ROC AUC
 against MuJoCo's F_t (:mod:`choreo.training.fall_prediction`), pooled and per kind, and the
 calibration (expected calibration error over 10 bins and the reliability table). The checkpoint's
@@ -30,7 +30,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_fall_prediction import LENGTH, RAMP, TANG, fall_frames_of, windows_of  # noqa: E402
+from bench_fall_prediction import RAMP, TANG, fall_frames_of, windows_of  # noqa: E402
 
 FIT_SONGS = ("C_2", "C_4", "C_7", "R_3", "R_4", "R_7", "R_8", "R_9")
 HELD_OUT = {"bench": (("W_7", "W_14", "W_22"), 96, 0), "other": (("W_8", "W_15", "W_20", "W_23", "W_25"), 96, 1)}

@@ -12,6 +12,8 @@ from choreo.cli.main import main
     (["dance"], "Missing argument 'song'; see 'choreo dance --help'"),
     (["dnace", "song.mp3"], "No such command 'dnace'"),
     (["train", "--robot", "nao", "--data", "d", "--epochs", "many"], "Invalid value for '--epochs'"),
+    (["train", "--robot", "nao", "--data", "d", "--stages", "some"], "'some' is not a training's stages; give 'all' or 'none'"),
+    (["train", "--robot", "nao", "--data", "d", "--stages", "none", "--step-feet"], "--step-feet is a stage"),
 ])
 def test_usage_error_is_one_line_with_exit_2(argv, expected, capsys):
     assert main(argv) == 2

@@ -51,11 +51,12 @@ def clip(nao, shared) -> TrainingDance:
     return training_dances([prepared], nao)[0].crop(20.0, CLIP_S)
 
 
+_TINY = dict(seed=3, pretrain_epochs=30, epochs=3, windows_per_epoch=6, window_s=2.0, ramp_s=0.5,
+             d_steps=6, d_batch=8, buffer_size=64, threads=1, channels=16, d_hidden=16)
+
+
 def _tiny_config(**kw) -> TrainConfig:
-    base = dict(seed=3, pretrain_epochs=30, epochs=3, windows_per_epoch=6, window_s=2.0, ramp_s=0.5,
-                d_steps=6, d_batch=8, buffer_size=64, threads=1, channels=16, d_hidden=16)
-    base.update(kw)
-    return TrainConfig(**base)
+    return TrainConfig(**{**_TINY, **kw})
 
 
 # --- Eq. 11 and the losses ------------------------------------------------------------------
@@ -732,6 +733,22 @@ def test_metrics():
     assert metrics.motion_ratio(0.5 * dance, dance) == pytest.approx(0.5)
     assert metrics.mse(dance, dance + 0.1) == pytest.approx(0.01)
     assert metrics.completion_ratio(None, 10.0) == 1.0 and metrics.completion_ratio(2.5, 10.0) == 0.25
+
+
+def test_paper_mode_trains_g_and_d_alone(nao, clip, tmp_path):
+    """``--stages none``: G without the gate, no stage after it, no base pose searched; the
+    checkpoint's dances are G's own angles."""
+    config = TrainConfig.paper(**_TINY)
+    assert config.is_paper and not TrainConfig().is_paper
+    trainer = Trainer(nao, [clip], tmp_path / "paper", config)
+    assert trainer.G.gate_head is None and not trainer.stages.any and trainer.stabilizer is None
+    np.testing.assert_array_equal(trainer.G.support.numpy(), np.eye(nao.dof))  # no support map either
+    summary = trainer.run()
+    assert summary["adversarial_epochs"] == config.epochs
+    model = trainer.model_checkpoint()
+    assert not model.stages.any
+    g = model.generator("dancehat")
+    np.testing.assert_allclose(generate(model, clip.features, robot=nao), generate_angles(g, clip.features))
 
 
 # --- CLI bad input -----------------------------------------------------------------------------
