@@ -42,6 +42,7 @@ import numpy as np
 
 from choreo.body.reaction import GRAVITY, ReactionLimit, zmp_of
 from choreo.body.support import COM_REGION, leg_mask, plant_feet, robust_pinv, support_jacobians
+from choreo.motion.servo_response import ServoResponse
 from choreo.motion.trajectory import FPS
 from choreo.robot.kinematics import Kinematics, Placement
 from choreo.robot.model import Robot
@@ -82,6 +83,10 @@ class BalanceFilter:
         reference: (J,) rad, the pose the dance moves about (G's base pose): its soles flat and
             coplanar, its ZMP the target, its Jacobians the map from CoM shifts to leg angles.
         iterations: correction passes (each measures the ZMP of the dance corrected so far).
+        servo: the servos' response (:class:`choreo.motion.servo_response.ServoResponse`): if
+            given, the filter measures the ZMP of the motion the servos make of the dance, not of
+            the commands, and commands each CoM shift the servos' leg delay early. None: the
+            commanded motion, as the filter did before (the shipped models).
 
     Attributes:
         com_to_legs: (L, 2) rad per m of horizontal CoM shift, the leg joints' change (module docstring).
@@ -94,11 +99,14 @@ class BalanceFilter:
             and its legs by a radian.
     """
 
-    def __init__(self, robot: Robot, reference: np.ndarray, iterations: int = 1) -> None:
+    def __init__(self, robot: Robot, reference: np.ndarray, iterations: int = 1,
+                 servo: ServoResponse | None = None) -> None:
         self.robot = robot
         self.reference = np.asarray(reference, dtype=np.float64).copy()
         self.iterations = int(iterations)
         self.legs = np.flatnonzero(leg_mask(robot))
+        self.servo = servo
+        self.lead_s = float(np.median(servo.delay_s[self.legs])) if servo is not None and self.legs.size else 0.0
         self._kinematics = Kinematics(robot, self.reference)
         still = np.repeat(self.reference[None], 5, axis=0)
         self.target = _zmp(self._kinematics, still, FPS)[2]
@@ -131,11 +139,15 @@ class BalanceFilter:
         out = np.array(angles, dtype=np.float64)
         if self.legs.size == 0 or len(out) < 3:
             return out
+        lead = int(round(self.lead_s * fps))
         for _ in range(self.iterations):
-            error = self.zmp(out, fps) - self.target
+            played = out if self.servo is None else self.servo.response(out, fps)
+            error = self.zmp(played, fps) - self.target
             size = np.linalg.norm(error, axis=1, keepdims=True)
             error *= np.minimum(1.0, self.max_error_m / np.maximum(size, 1e-12))
             shift = exponential_smoother(-error, self.tau_s * fps)  # (T, 2) m
+            if lead:  # commanded that early, the servos make the shift when the error comes
+                shift = np.concatenate([shift[lead:], np.repeat(shift[-1:], min(lead, len(shift)), axis=0)])
             out[:, self.legs] += shift @ self.com_to_legs.T
             np.clip(out, self.robot.lower, self.robot.upper, out=out)
         return out
@@ -157,6 +169,7 @@ class DanceStabilizer:
             25 fps internal rate: the feet stay within 0.2 mm and 0.03 deg of exact on its dances).
         limit: whether to hold the upper body back where the tip or twist bounds are exceeded.
         limit_rounds: with ``limit``, how often the factor is refined on the dance it gives.
+        servo: the balance filter's servo response (:class:`BalanceFilter`; None: the commands).
 
     Attributes:
         last_share: with ``limit``, the upper body's factor (T,) in [0, 1] on the last dance applied.
@@ -165,12 +178,13 @@ class DanceStabilizer:
     """
 
     def __init__(self, robot: Robot, reference: np.ndarray, plant: bool = True, balance: bool = True,
-                 plant_stride: int = 4, limit: bool = False, limit_rounds: int = 2) -> None:
+                 plant_stride: int = 4, limit: bool = False, limit_rounds: int = 2,
+                 servo: ServoResponse | None = None) -> None:
         self.robot = robot
         self.reference = np.asarray(reference, dtype=np.float64).copy()
         self.plant = plant
         self.plant_stride = int(plant_stride)
-        self.balance = BalanceFilter(robot, self.reference) if balance else None
+        self.balance = BalanceFilter(robot, self.reference, servo=servo) if balance else None
         self.limit = ReactionLimit(robot, self.reference) if limit and leg_mask(robot).any() else None
         self.limit_rounds = int(limit_rounds)
         self.last_share: np.ndarray | None = None

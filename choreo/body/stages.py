@@ -11,6 +11,8 @@ through (it is saved beside G's config in the checkpoint, :mod:`choreo.model.che
 - ``balance_filter``: after it, :class:`choreo.body.balance.BalanceFilter`, the ZMP kept under the feet;
 - ``limit_reaction``: with them, :class:`choreo.body.reaction.ReactionLimit`, the upper body held back
   where the feet cannot give the floor reaction the dance asks for (tip, twist);
+- ``servo_lag``: the balance filter measures the ZMP of the motion the servos make of the dance
+  (:func:`choreo.motion.servo_response.design_response`) and leads its shifts by their delay;
 - ``step_feet``: instead of these, :class:`choreo.body.stepping.Stepper`, the feet stepping where G's go.
 
 The built stages have ``apply(angles (T, J)) -> (T, J)``: rad, the robot's J joints in
@@ -28,9 +30,10 @@ import numpy as np
 from choreo.body.balance import DanceStabilizer
 from choreo.body.stepping import TRAINING_STEPS, Stepper
 from choreo.body.support import leg_mask
+from choreo.motion.servo_response import design_response
 from choreo.robot.model import Robot
 
-FLAGS = ("plant_feet", "balance_filter", "step_feet", "limit_reaction")
+FLAGS = ("plant_feet", "balance_filter", "step_feet", "limit_reaction", "servo_lag")
 """StageConfig's fields (the first three were once GeneratorConfig's)."""
 
 
@@ -42,6 +45,7 @@ class StageConfig:
     balance_filter: bool = False  # after it, choreo.body.balance.BalanceFilter keeps the ZMP under the feet
     step_feet: bool = False  # instead of both, choreo.body.stepping.Stepper: the feet step where G's go
     limit_reaction: bool = False  # with planted feet, the upper body held back where they cannot hold it
+    servo_lag: bool = False  # the balance filter works on the motion the servos make (their lag), not the commands
 
     @classmethod
     def none(cls) -> StageConfig:
@@ -84,5 +88,6 @@ def build_stages(robot: Robot, config: StageConfig, base_pose: np.ndarray, guard
     base = np.asarray(base_pose, dtype=np.float64)
     if config.step_feet:
         return Stepper(robot, base) if guards else Stepper(robot, base, TRAINING_STEPS)
+    servo = design_response(robot, base) if config.servo_lag and config.balance_filter else None
     return DanceStabilizer(robot, base, plant=config.plant_feet, balance=config.balance_filter,
-                           limit=config.limit_reaction)
+                           limit=config.limit_reaction, servo=servo)
