@@ -184,3 +184,23 @@ def test_an_epoch_is_stable_only_if_the_whole_dances_also_stand_on_the_margin_se
     assert trainer.progress.best_key[0] == 0.5  # ranked below any stable epoch that passed
     trainer._keep_best(rollouts, 0.2, trajs[:len(batch.full)])
     assert trainer.progress.best_key == (0.0, -1.0, 0.2)  # the robust one wins, though its MSE is higher
+
+
+def test_paper_mode_learns_to_stand_where_g_only_falls(tmp_path):
+    """Issue 24: the paper's method alone (``--stages none``: no gate, no stages, no search), a
+    short training on a biped whose arm swing topples it. G-only, fitted to the swing, falls; D,
+    fitted to MuJoCo's falls, pushes G until the kept DanceHAT dance stands well longer."""
+    from choreo.training.evaluate import evaluate
+
+    robot = _biped_with_arms(tmp_path / "arms", hand_kg=0.35)
+    dance = _swinging_dance(robot)
+    cfg = TrainConfig.paper(seed=1, pretrain_epochs=60, epochs=40, windows_per_epoch=8, window_s=2.0, ramp_s=0.5,
+                            d_steps=6, d_batch=16, buffer_size=128, threads=1, channels=8, d_hidden=16,
+                            d_warmup_epochs=3, g_lr=2e-3, time_limit_s=0.0)
+    trainer = Trainer(robot, [dance], tmp_path / "out", config=cfg)
+    assert trainer.G.gate_head is None and trainer.stabilizer is None and trainer.D.support is not None
+    trainer.run()
+    table = evaluate(robot, [dance], tmp_path / "out", nthread=1, exported=False)["methods"]
+    g_only, dancehat = table["g_only"]["completion_ratio"], table["dancehat"]["completion_ratio"]
+    assert g_only < 0.2, g_only  # G-only imitates the swing and falls
+    assert dancehat > g_only + 0.15, (g_only, dancehat)  # D's gradient alone made it stand longer
