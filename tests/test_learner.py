@@ -541,7 +541,7 @@ def test_stability_songs_are_simulated_but_not_imitated(nao, clip, tmp_path):
     assert song.shape[1] == round(clip.frames / 1.25)
     records = [trainer.pretrain_epoch() for _ in range(2)]
     records.append(trainer.adversarial_epoch())
-    outs, stab_outs = trainer.generate_for_training()
+    outs, stab_outs, _ = trainer.generate_for_training()
     trainer.close()
     assert len(outs) == 1 and len(stab_outs) == 2 and stab_outs[1].shape[0] == song.shape[1]
     assert len(trainer.progress.last_falls) == 2
@@ -795,10 +795,12 @@ def test_trainer_simulates_and_imitates_the_balanced_dance(nao, clip, tmp_path):
     cfg = _tiny_config(pretrain_epochs=1, epochs=0, base_fractions=(0.5,), balance_filter=True, leg_limit_fit=True)
     trainer = Trainer(nao, [clip], tmp_path, cfg)
     assert trainer.stages.balance_filter and trainer.G.config.leg_limit_fit and trainer.stabilizer is not None
-    outs, stab = trainer.generate_for_training()
+    outs, stab, judged = trainer.generate_for_training()
     with torch.no_grad():
         plain = trainer.G(trainer.data.features[0])[0]
     expected = trainer.stabilizer.apply(plain.numpy().astype(np.float64))
+    # MuJoCo judges the very bits a dance of this G is generated as (not float32's rounding of G + shift)
+    np.testing.assert_array_equal(judged[0], dance_angles(trainer.G, clip.features, trainer.stages, nao))
     assert np.abs(expected - plain.numpy()).max() > 1e-4  # the filter moved the legs
     np.testing.assert_allclose(outs[0].detach().numpy(), expected, atol=1e-5)
     np.testing.assert_allclose(stab[0].detach().numpy(), expected, atol=1e-5)

@@ -164,8 +164,8 @@ def test_an_epoch_is_stable_only_if_the_whole_dances_also_stand_on_the_margin_se
     dance = _swinging_dance(heavy, seed=5)
     trainer = Trainer(heavy, [dance], tmp_path / "run", config=_config(pretrain_epochs=1, epochs=0))
     assert trainer.config.margin_servos == 1
-    _, stab_outs = trainer.generate_for_training()
-    batch = trainer._sample_windows(stab_outs)
+    _, stab_outs, dances = trainer.generate_for_training()
+    batch = trainer._sample_windows(stab_outs, dances)
     trajs = batch.trajectories(heavy.joint_names)
     margin = trainer.margin.plays(trajs[:len(batch.full)])
     assert len(margin) == len(batch.full) and all(scene is not None for _, scene in margin)

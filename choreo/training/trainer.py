@@ -146,17 +146,17 @@ class Trainer:
         if self.config.double_support and not self.config.step_feet:
             self.G.set_support(support_projector(self.robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
 
-    def _stabilizer_shifts(self, outs: list[torch.Tensor]) -> list[torch.Tensor]:
+    def _stabilize(self, outs: list[torch.Tensor]) -> tuple[list[torch.Tensor], list[np.ndarray]]:
         """The correction (T_i, J) of each of G's dances by the stages outside G (the feet planted,
         the balance filter; zeros without them), as constants: added to G's output, gradients pass
-        to G unchanged."""
+        to G unchanged; and the corrected dances (T_i, J) float64 rad, bit for bit what
+        :func:`choreo.model.generate.dance_angles` makes of this G: MuJoCo judges these (a dance near
+        the edge stands or falls on float32's rounding of the sum)."""
+        dances = [o.detach().cpu().numpy().astype(np.float64) for o in outs]
         if self.stabilizer is None:
-            return [torch.zeros_like(o) for o in outs]
-        shifts = []
-        for out in outs:
-            angles = out.detach().cpu().numpy().astype(np.float64)
-            shifts.append(torch.from_numpy(self.stabilizer.apply(angles) - angles).to(out.device, out.dtype))
-        return shifts
+            return [torch.zeros_like(o) for o in outs], dances
+        done = [self.stabilizer.apply(a) for a in dances]
+        return [torch.from_numpy(d - a).to(o.device, o.dtype) for d, a, o in zip(done, dances, outs)], done
 
     # --- the loop ------------------------------------------------------------------------------
     @property
@@ -233,9 +233,10 @@ class Trainer:
         """G's dance (T_i, J) for every training dance, differentiable."""
         return [self.G(f)[0] for f in self.data.features]
 
-    def generate_for_training(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    def generate_for_training(self) -> tuple[list[torch.Tensor], list[torch.Tensor], list[np.ndarray]]:
         """G's dances twice, equal in value: for L_sim, and for the stability term, whose gradient
-        reaches the pose head only with weight ``pose_stability_weight`` (the amplitude gate fully)."""
+        reaches the pose head only with weight ``pose_stability_weight`` (the amplitude gate fully);
+        and the dances MuJoCo judges (:meth:`_stabilize`; the stability songs too)."""
         w = self.config.pose_stability_weight
         sim_outs, stab_outs, gates = [], [], []
         for f in self.data.features + self.data.stability_features:
@@ -252,11 +253,11 @@ class Trainer:
             g = torch.cat(gates, dim=0)
             legs = torch.from_numpy(self.legs).to(g.device)
             self._gate_means = (float(g[:, legs].mean()) if legs.any() else math.nan, float(g[:, ~legs].mean()))
-        if self.stabilizer is not None:  # equal in value: one pass of the stages serves both
-            shifts = self._stabilizer_shifts(stab_outs)
+        shifts, dances = self._stabilize(stab_outs)  # equal in value: one pass of the stages serves both
+        if self.stabilizer is not None:
             sim_outs = [o + shift for o, shift in zip(sim_outs, shifts)]
             stab_outs = [o + shift for o, shift in zip(stab_outs, shifts)]
-        return sim_outs[:len(self.data.features)], stab_outs
+        return sim_outs[:len(self.data.features)], stab_outs, dances
 
     def pretrain_epoch(self) -> dict[str, Any]:
         self.G.train()
@@ -297,8 +298,7 @@ class Trainer:
         song as G generates it, on the nominal servos and the margin variants (a stable epoch's test)."""
         start.set_gate(self.G, self.legs, body, legs)
         with torch.no_grad():
-            outs = [self.G(f)[0] for f in self.data.features + self.data.stability_features]
-            dances = [(o + shift).cpu().numpy().astype(np.float64) for o, shift in zip(outs, self._stabilizer_shifts(outs))]
+            _, dances = self._stabilize([self.G(f)[0] for f in self.data.features + self.data.stability_features])
         trajectories = [Trajectory.from_fps(self.robot.joint_names, a) for a in dances]
         margin = self.margin.plays(trajectories)  # the start must be stable as the epochs count it
         results = self.simulator.play_many(trajectories + [t for t, _ in margin],
@@ -312,8 +312,8 @@ class Trainer:
         self.G.train()
         self.D.train()
         clock = Stopwatch(digits=4)  # seconds in each stage of the epoch (for the log and the benchmark)
-        outs, stab_outs = self.generate_for_training()
-        batch = self._sample_windows(stab_outs)
+        outs, stab_outs, dances = self.generate_for_training()
+        batch = self._sample_windows(stab_outs, dances)
         clock.lap("generate")
         trajs = batch.trajectories(self.robot.joint_names)
         margin = self.margin.plays(trajs[:len(batch.full)])
@@ -335,8 +335,9 @@ class Trainer:
         self.progress.adversarial_done += 1
         return self._adversarial_record(loss, rollouts, d_loss, d_accuracy, d_auc, rolled_back, clock.laps)
 
-    def _sample_windows(self, stab_outs: list[torch.Tensor]) -> WindowBatch:
-        """The epoch's windows of G's dances (:func:`choreo.training.windows.sample_windows`) and one
+    def _sample_windows(self, stab_outs: list[torch.Tensor], dances: list[np.ndarray]) -> WindowBatch:
+        """The epoch's windows of G's dances ``stab_outs`` (:func:`choreo.training.windows.sample_windows`;
+        ``dances``: the whole dances as MuJoCo judges them) and one
         variant each: scaled toward the base pose (kind 0), or, for a share ``human_variant_share``
         of them spread evenly (0.5: the odd ones), blended toward p^H (kind 1)."""
         cfg, ramp, length = self.config, self.config.ramp_frames, self.config.window_frames
@@ -355,8 +356,7 @@ class Trainer:
             blended = blend_toward(self.rng, win_np, human.cpu().numpy().astype(np.float64), self.legs,
                                    leg_share=self.progress.blend_share)
             variants = np.where(kind[:, None, None] == 0, variants, blended)
-        full = [o.detach().cpu().numpy().astype(np.float64) for o in stab_outs]  # the stability songs too
-        return WindowBatch(full, win, valid, win_np, variants, kind)
+        return WindowBatch(dances, win, valid, win_np, variants, kind)
 
     def _label(self, batch: WindowBatch, results: list[Any], margin: list[Any]) -> Rollouts:
         """Read MuJoCo's results for ``batch``: the whole dances give the completion ratios, the
