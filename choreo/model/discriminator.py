@@ -104,12 +104,21 @@ class Discriminator(nn.Module):
         kinematics once a step, not once a frame: on the held-out windows of
         ``bench/fit_discriminator.py`` the step's mean input moved by at most 0.005, the features'
         rms being about 1, and D's and G's steps spend half the time on them)."""
-        B, T, J = angles.shape
-        k = max(1, self.config.stride)
+        return self.support(self._per_step(angles)).repeat_interleave(self._stride, dim=1)[:, :angles.shape[1]]
+
+    @property
+    def _stride(self) -> int:
+        return max(1, self.config.stride)
+
+    def _per_step(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, T, n) -> (B, ceil(T / stride), n): the mean of each GRU step's frames (the last frame
+        repeated to fill the last step)."""
+        B, T, n = x.shape
+        k = self._stride
         pad = (-T) % k
-        padded = torch.cat([angles, angles[:, -1:].expand(B, pad, J)], dim=1) if pad else angles
-        pooled = padded.reshape(B, -1, k, J).mean(dim=2)
-        return self.support(pooled).repeat_interleave(k, dim=1)[:, :T]
+        if pad:
+            x = torch.cat([x, x[:, -1:].expand(B, pad, n)], dim=1)
+        return x.reshape(B, -1, k, n).mean(dim=2)
 
     def logits(self, angles: torch.Tensor, hidden: torch.Tensor | None = None,
                return_hidden: bool = False,
@@ -121,13 +130,8 @@ class Discriminator(nn.Module):
     def read(self, x: torch.Tensor, hidden: torch.Tensor | None = None,
              return_hidden: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """:meth:`logits` from the per-frame inputs (B, T, ``config.inputs``) of :meth:`inputs`."""
-        B, T, _ = x.shape
-        k = max(1, self.config.stride)
-        pad = (-T) % k
-        if pad:
-            x = torch.cat([x, x[:, -1:].expand(B, pad, -1)], dim=1)
-        x = x.reshape(B, -1, k, x.shape[-1]).mean(dim=2)  # one GRU step per k frames
-        h, state = self.gru(self.embed(x), hidden)
+        T, k = x.shape[1], self._stride
+        h, state = self.gru(self.embed(self._per_step(x)), hidden)  # one GRU step per k frames
         out = self.predictor(h)[..., 0]
         if self.config.hazard:  # cumulative rate H_t; logit(1 - exp(-H)) = H + log(1 - exp(-H))
             if hidden is not None:
