@@ -184,6 +184,14 @@ def test_an_epoch_is_stable_only_if_the_whole_dances_also_stand_on_the_margin_se
     assert trainer.progress.best_key[0] == 0.5  # ranked below any stable epoch that passed
     trainer._keep_best(rollouts, 0.2, trajs[:len(batch.full)])
     assert trainer.progress.best_key == (0.0, -1.0, 0.2)  # the robust one wins, though its MSE is higher
+    # ... and their copies with 1e-4 rad of angle noise on the nominal servos
+    noisy = trainer.margin.noisy(trajs[:len(batch.full)])
+    assert len(noisy) == trainer.config.best_noise_copies * len(batch.full) == 2 * len(batch.full)
+    shift = np.abs(noisy[0].angles - trajs[0].angles)
+    assert 0 < shift.max() < 1e-3 and np.all(noisy[0].angles <= heavy.upper) and np.all(noisy[0].angles >= heavy.lower)
+    np.testing.assert_array_equal(trainer.margin.noisy(trajs[:1])[0].angles, noisy[0].angles)  # the same draws
+    trainer.margin.best_count = 0
+    assert not trainer.margin.stands_for_best(trainer.simulator, [toppling])  # the noisy copies alone judge it
 
 
 def test_paper_mode_learns_to_stand_where_g_only_falls(tmp_path):

@@ -41,6 +41,8 @@ class TrainConfig:
     margin_servos: int = 1  # an epoch is stable if the whole dances stand on the nominal servos and on this many
     margin_share: float = 0.5  # ... variants from the robot's plausible servo ranges narrowed to this share
     best_margin_servos: int = 3  # a stable epoch becomes the kept model only if its dances stand on this many more
+    best_noise_copies: int = 2  # ... and this many copies of each with angle noise on the nominal servos
+    best_noise_rad: float = 1e-4  # ... of this standard deviation (rad)
     amplitude_gate: bool = True  # G scales its motion about a base pose by a learned gate (choreo.model.generator)
     base_search: bool = True  # MuJoCo picks that base pose and the gate's start (choreo.training.start)
     base_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
@@ -116,7 +118,8 @@ class TrainConfig:
         d = {"pretrain_lr_end": 1.0, "d_support": False, "gate_yields_when_falling": False, "fall_rollback": False,
              "leg_smoothing_s": 0.0, "fade_in_s": 0.0, "gate_start_refine_steps": 0, "leg_limit_fit": False,
              "balance_filter": False, "plant_feet": False, "step_feet": False, "body_share_search": False,
-             "time_limit_s": 0.0, "reaction_limit": False, "fade_body": False, "margin_servos": 0, "best_margin_servos": 0, **d}
+             "time_limit_s": 0.0, "reaction_limit": False, "fade_body": False, "margin_servos": 0, "best_margin_servos": 0,
+             "best_noise_copies": 0, **d}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def stage_config(self, limit_reaction: bool = False) -> StageConfig:

@@ -119,7 +119,8 @@ class Trainer:
         self.progress = state.Progress(last_falls=[None] * (len(dances) + len(self.data.stability_features)))
         self._gate_means = (math.nan, math.nan)  # the gate's mean on the legs and elsewhere, last generated
         self._sim: Simulator | None = None
-        self.margin = Margin(robot, cfg.margin_servos, cfg.best_margin_servos, cfg.margin_share, cfg.seed)
+        self.margin = Margin(robot, cfg.margin_servos, cfg.best_margin_servos, cfg.margin_share, cfg.seed,
+                             cfg.best_noise_copies, cfg.best_noise_rad)
         if saved is not None:
             self.progress = state.restore(self, saved)
         else:
