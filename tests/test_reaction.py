@@ -109,3 +109,37 @@ def test_the_factor_is_the_largest_within_bounds_held_around_the_peak(heavy):
     legs_alone = at_zero.copy()
     legs_alone[:, 0] = 2.0  # the legs alone ask too much: no factor helps, the upper body keeps its motion
     assert limit.shares(at_zero + legs_alone, legs_alone, np.ones(T)).min() == pytest.approx(1.0)
+
+
+def _whole_dance_rounds(stabilizer, angles):
+    """The reaction limit's rounds as they were first written: every pass over the whole dance."""
+    limit, out = stabilizer.limit, stabilizer._stages(angles, 100.0)
+    share, at_share = np.ones(len(out)), limit.demand(out)
+    at_zero = limit.demand(stabilizer._stages(limit.scaled(angles, np.zeros(len(out))), 100.0))
+    for _ in range(stabilizer.limit_rounds):
+        new = limit.shares(at_share, at_zero, share)
+        if np.array_equal(new, share):
+            break
+        share = new
+        out = stabilizer._stages(limit.scaled(angles, share), 100.0)
+        at_share = limit.demand(out)
+    return out, share
+
+
+def test_the_rounds_recompute_only_the_stretches_they_change_and_give_the_whole_dances_result(heavy):
+    """Three short bursts of swing in 24 s: the limit holds the arms back around each, and the
+    stretches it recomputes give the dance (and the factor) that passes over the whole dance give."""
+    t = np.arange(2400) / 100.0
+    burst = sum(np.exp(-0.5 * ((t - c) / 0.15) ** 2) for c in (3.0, 11.0, 19.0))
+    dance = heavy.stand_pose + (_counter_swing(heavy, 1.5, 24.0) - heavy.stand_pose) * burst[:, None]
+    stabilizer = DanceStabilizer(heavy, heavy.stand_pose, limit=True)
+    passes = []
+    whole = stabilizer._whole
+    stabilizer._whole = lambda angles, fps: (passes.append(len(angles)), whole(angles, fps))[1]
+    held = stabilizer.apply(dance)
+    stabilizer._whole = whole
+    expected, share = _whole_dance_rounds(stabilizer, dance)
+    assert stabilizer.last_share.min() < 0.5 and (stabilizer.last_share == 1.0).mean() > 0.6  # held back in places
+    assert len(passes) == 6 and max(passes) < 0.25 * len(dance)  # the upper body at 0, then one round: 3 stretches each
+    np.testing.assert_array_equal(held, expected)
+    np.testing.assert_array_equal(stabilizer.last_share, share)

@@ -39,8 +39,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
-from choreo.body.reaction import GRAVITY, ReactionLimit, zmp_of
+from choreo.body.reaction import GRAVITY, ZMP_REACH, ReactionLimit, zmp_of
 from choreo.body.support import COM_REGION, leg_mask, plant_feet, robust_pinv, support_jacobians
 from choreo.motion.servo_response import ServoResponse
 from choreo.motion.trajectory import FPS
@@ -129,6 +130,13 @@ class BalanceFilter:
         values = np.linalg.svd(shift, compute_uv=False)
         return null @ robust_pinv(shift, COM_REGION * self.com_height_m), values
 
+    def reach_frames(self, fps: float = FPS) -> int | None:
+        """How many frames either side of a frame its :meth:`apply` reads (the ZMP's differences,
+        then the smoother's 6 tau, per iteration); None when that is unbounded (the servos' response)."""
+        if self.servo is not None:
+            return None
+        return self.iterations * (ZMP_REACH + int(np.ceil(6.0 * self.tau_s * fps)))
+
     def zmp(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
         """The ZMP (T, 2) m of ``angles`` (T, J) (:func:`zero_moment_point`)."""
         return _zmp(self._kinematics, np.asarray(angles, dtype=np.float64), fps)
@@ -196,12 +204,50 @@ class DanceStabilizer:
             out = plant_feet(self.robot, out, self.reference, stride=self.plant_stride)
         return self.balance.apply(out, fps) if self.balance is not None else out
 
+    def reach_frames(self, fps: float = FPS) -> int | None:
+        """How many frames either side of a frame the stages and the reaction limit's demand read
+        (the planted feet's key frames, the balance filter, the demand; None: unbounded)."""
+        balance = 0 if self.balance is None else self.balance.reach_frames(fps)
+        if balance is None or self.limit is None:
+            return None
+        return (self.plant_stride if self.plant else 0) + balance + self.limit.reach_frames(fps) + 2
+
+    def _redo(self, angles: np.ndarray, frames: np.ndarray, out: np.ndarray, demand: np.ndarray,
+              fps: float) -> None:
+        """Write into ``out`` (T, J) and ``demand`` (T, 3) the stages' dance and its demand at the
+        ``frames`` (T,) bool of ``angles`` (T, J), each stretch computed with :meth:`reach_frames`
+        of its neighbours around it: the same values as the whole dance gives there, at the cost of
+        the stretches alone."""
+        reach, T = self.reach_frames(fps), len(angles)
+        if reach is None or frames.mean() > 0.6:
+            out[:], demand[:] = self._whole(angles, fps)
+            return
+        edges = np.flatnonzero(np.diff(np.r_[0, frames.astype(np.int8), 0]))
+        stretches: list[list[int]] = []
+        for a, b in zip(edges[::2], edges[1::2]):
+            if stretches and a - stretches[-1][1] <= 2 * reach:  # their neighbourhoods overlap
+                stretches[-1][1] = b
+            else:
+                stretches.append([a, b])
+        stride = self.plant_stride if self.plant else 1
+        for a, b in stretches:
+            lo, hi = max(0, a - reach), min(T, b + reach)
+            lo -= lo % max(stride, 1)  # the planted feet's key frames stay those of the whole dance
+            part, part_demand = self._whole(angles[lo:hi], fps)
+            out[a:b], demand[a:b] = part[a - lo:b - lo], part_demand[a - lo:b - lo]
+
+    def _whole(self, angles: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+        out = self._stages(angles, fps)
+        return out, self.limit.demand(out, fps)
+
     def apply(self, angles: np.ndarray, fps: float = FPS) -> np.ndarray:
         """``angles`` (T, J) rad after the stages, inside the joint limits.
 
         With ``limit``, both stages run on the dance with its upper body at factor 1, at 0 and at
         each refined factor (planting the feet again each time: the CoM they keep moves with the
-        arms; planted once, G1 fell on 2 of 8 training dances that stood this way)."""
+        arms; planted once, G1 fell on 2 of 8 training dances that stood this way). The upper body at
+        0 is needed only where a frame is beyond the bounds, and a refined factor changes only some
+        frames: those passes recompute the stretches they change (:meth:`_redo`)."""
         out = self._stages(angles, fps)
         if self.limit is None or len(out) < 3:
             return out
@@ -213,13 +259,18 @@ class DanceStabilizer:
                           int((np.abs(at_share[:, 2]) > 1).sum()))
         if not any(self.last_over):  # within the bounds: nothing to hold back
             return out
-        at_zero = limit.demand(self._stages(limit.scaled(angles, np.zeros(len(out))), fps), fps)
+        at_zero, known = at_share.copy(), np.zeros(len(out), dtype=bool)  # filled where a factor needs it
+        reach = self.reach_frames(fps) or len(out)
         for _ in range(self.limit_rounds):
+            needed = ((at_share ** 2).sum(1) > 1.0) & ~known
+            if needed.any():
+                self._redo(limit.scaled(angles, np.zeros(len(out))), needed, np.empty_like(out), at_zero, fps)
+                known |= needed
             new = limit.shares(at_share, at_zero, share, fps)
             if np.array_equal(new, share):
                 break
+            changed = maximum_filter1d((new != share).astype(np.uint8), 2 * reach + 1) > 0  # what sees a change
             share = new
-            out = self._stages(limit.scaled(angles, share), fps)
-            at_share = limit.demand(out, fps)
+            self._redo(limit.scaled(angles, share), changed, out, at_share, fps)
         self.last_share = share
         return out

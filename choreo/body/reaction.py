@@ -79,6 +79,9 @@ SMOOTH_S = 0.08
 """The factor's Gaussian smoothing (sigma, s)."""
 
 
+ZMP_REACH = 2
+"""Frames either side of a frame that its ZMP (:func:`zmp_of`) reads: the CoM's second difference of
+central differences, the momentum's central difference of central differences of the bodies."""
 MAX_DEMAND = 1e3
 """The largest demand a frame is given (where the ZMP is undefined, it would be infinite)."""
 
@@ -147,6 +150,11 @@ class ReactionLimit:
         demand = np.column_stack([tip, twist / self.twist_nm])
         # where the CoM falls at g the ZMP is undefined (infinite): a demand no factor meets, but finite
         return np.nan_to_num(np.clip(demand, -MAX_DEMAND, MAX_DEMAND), nan=MAX_DEMAND)
+
+    def reach_frames(self, fps: float = FPS) -> int:
+        """How many frames either side of a frame its :meth:`demand` reads (the low-pass, then the
+        CoM's second and the momentum's first central differences)."""
+        return int(np.ceil(3.0 * self.smoothing_s * fps)) + ZMP_REACH
 
     def scaled(self, angles: np.ndarray, share: np.ndarray) -> np.ndarray:
         """``angles`` (T, J) with the upper body's deviation from the reference times ``share`` (T,)."""
