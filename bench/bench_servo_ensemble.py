@@ -7,7 +7,8 @@ For each robot and song, the dance is made twice with the library call behind ``
 (:func:`choreo.dance.pipeline.make_dance`): ``verify="nominal"`` (the single check) and ``verify="ensemble"``
 (the default), both as ``.npz``; NAO's demo also as NAOqi ``.json``. The ensemble-verified file is then
 replayed on the full seeded ensemble (:func:`choreo.motion.servos.servo_ensemble`, seed 0: 11 members on
-NAO, 9 on OP2), which holds members ``choreo dance`` did not verify on. Printed per row: the completion
+NAO, 9 on OP2) and on 4 perturbed copies of the robot (:func:`choreo.motion.robustness.robust_members`,
+seed 0), which holds members ``choreo dance`` did not verify on. Printed per row: the completion
 on each member, whether it needed a repair, the wall time of ``make_dance``, and the motion: the mean joint
 speed of the ensemble-verified dance over the nominal-verified one's (1: nothing held back), and for the
 shared songs the motion ratio of both to the human dance retargeted to the robot (the *Table II* metric).
@@ -30,6 +31,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("CHOREO_SHARED", ROOT.parent / "shared"))
 TANG = SHARED / "reference" / "dance" / "tang2018"
+
+
+PERTURBED_COPIES = 4
+"""Perturbed copies of the robot replayed after the servo ensemble: ``choreo dance`` verifies on the first 2."""
 
 
 def song_path(name: str) -> Path:
@@ -68,6 +73,7 @@ def mean_speed(angles: np.ndarray) -> float:
 
 def row(robot, name: str, suffix: str, folder: Path) -> dict:
     from choreo.export import read_dance
+    from choreo.motion.robustness import robust_members
     from choreo.motion.servos import play_on_ensemble, servo_ensemble
     from choreo.training.metrics import motion_ratio
 
@@ -75,7 +81,7 @@ def row(robot, name: str, suffix: str, folder: Path) -> dict:
     nominal, _ = dance_of(robot, song_path(name), nominal_path, "nominal")
     ensemble, wall = dance_of(robot, song_path(name), ensemble_path, "ensemble")
     exported = read_dance(ensemble_path, robot)
-    members = play_on_ensemble(robot, exported, servo_ensemble(robot))
+    members = play_on_ensemble(robot, exported, (*servo_ensemble(robot), *robust_members(robot, PERTURBED_COPIES)))
     human = human_angles(robot, name)
     frames = None if human is None else len(human)
     a_nom, a_ens = dance_frames(robot, read_dance(nominal_path, robot), frames), dance_frames(robot, exported, frames)

@@ -46,3 +46,27 @@ def test_the_stand_pose_completes_on_every_copy_and_a_raw_human_dance_on_none(na
     assert still.completion == (1.0,) * 6 and still.complete_share == 1.0
     assert falling.complete_share == 0.0 and falling.mean_completion < 0.5
     assert play_robust(nao, [stand], 0)[0].to_dict()["copies"] == 0
+
+
+def test_perturbed_copies_in_a_servo_ensemble_play_as_the_metric_plays_them(nao, shared):
+    """``choreo dance``'s ensemble holds perturbed copies (issue 27, point 2): as members they give
+    the completions :func:`play_robust` gives the same copies, and the dance ensemble names them."""
+    from choreo.dance.pipeline import DANCE_PERTURBED_COPIES, dance_ensemble
+    from choreo.motion.robustness import robust_members
+    from choreo.motion.servos import ServoEnsemble
+    from choreo.motion.simulation import Simulator
+    from choreo.training.data import load_many
+
+    human = load_many([shared / "reference" / "dance" / "tang2018" / "DANCE_C_4"], nao)[0]
+    base = np.tile(nao.stand_pose, (800, 1))
+    dance = Trajectory.from_fps(nao.joint_names, base + 0.35 * (human.angles[:800] - base))
+    members = robust_members(nao, 4, seed=0)
+    assert [m.name for m in members] == ["perturbed 1", "perturbed 2", "perturbed 3", "perturbed 4"]
+    with Simulator(nao, nthread=2) as sim:
+        assert {m.latency_s for m in members} <= {k * sim.control_period for k in (0, 1, 2)}
+        assert "kp x" in members[0].describe()
+        played = ServoEnsemble(nao, members).play(sim, dance)
+    expected = play_robust(nao, [dance], 4, seed=0, nthread=2)[0].completion
+    assert tuple(m.result.completion_ratio for m in played.members) == expected
+    names = [m.name for m in dance_ensemble(nao)]
+    assert names[0] == "nominal" and names[-DANCE_PERTURBED_COPIES:] == ["perturbed 1", "perturbed 2"]

@@ -206,7 +206,9 @@ def test_a_dance_that_falls_on_hulks_servos_is_repaired_never_exported_as_verifi
     report = make_dance(demo, nao, tmp_path / "ensemble.json")
     check = report.extra["servo_check"]
     assert report.verified and check["servos"] == "ensemble" and check["passed"]
-    assert {m["member"] for m in check["members"]} >= {"nominal", "HULKs servo figures", "HULKs dynamics, choreo torque"}
+    assert {m["member"] for m in check["members"]} >= {"nominal", "HULKs servo figures", "HULKs dynamics, choreo torque",
+                                                       "perturbed 1", "perturbed 2"}
+    assert set(check["perturbations"]) == {"friction", "mass", "torso", "kp", "damping", "latency"}
     played = play_on_ensemble(nao, read_dance_for(nao, tmp_path / "ensemble.json")[0], dance_ensemble(nao), nthread=2)
     assert not [m.variant.name for m in played if m.result.fell]  # the file as written stands on every member
     saved = json.loads((tmp_path / "ensemble.json").read_text())

@@ -31,6 +31,8 @@ from choreo.errors import VerificationError
 from choreo.export import ExportPlan, ExportResult, check_output, format_for, plan_export, write_dance
 from choreo.export.base import sha256_file
 from choreo.motion.safety import make_safe
+from choreo.motion.robustness import RANGES as PERTURBATION_RANGES
+from choreo.motion.robustness import robust_members
 from choreo.motion.servos import EnsembleResult, ServoEnsemble, servo_ensemble, servo_ranges
 from choreo.motion.simulation import SimulationResult, Simulator
 from choreo.motion.trajectory import FPS, Trajectory
@@ -91,10 +93,17 @@ DANCE_RANDOM_MEMBERS = 1
 weak torque and, on NAO, the two HULKs-based models)."""
 
 
+DANCE_PERTURBED_COPIES = 2
+"""Perturbed copies of the robot in :func:`dance_ensemble` (:func:`choreo.motion.robustness.robust_members`:
+friction, link masses, a torso payload, kp, damping and latency drawn in the robustness metric's ranges)."""
+
+
 def dance_ensemble(robot: Robot) -> tuple:
-    """The servo variants ``choreo dance`` verifies on (:func:`choreo.motion.servos.servo_ensemble`,
-    seeded: the same members every run)."""
-    return servo_ensemble(robot, random_members=DANCE_RANDOM_MEMBERS)
+    """The members ``choreo dance`` verifies on, seeded (the same members every run): the servo
+    variants of :func:`choreo.motion.servos.servo_ensemble` and :data:`DANCE_PERTURBED_COPIES`
+    perturbed copies of the robot."""
+    return (*servo_ensemble(robot, random_members=DANCE_RANDOM_MEMBERS),
+            *robust_members(robot, DANCE_PERTURBED_COPIES))
 
 
 class _Judge:
@@ -129,6 +138,7 @@ class _Judge:
         if played is None:
             return {"servos": "nominal"}
         return {"servos": "ensemble", "passed": played.passed, "ranges": servo_ranges(self.robot).source,
+                "perturbations": {k: list(v) for k, v in PERTURBATION_RANGES.items()},
                 "members": [{"member": m.variant.name, "servos": m.variant.describe(),
                              "completion_ratio": None if m.result.unstable else round(m.result.completion_ratio, 6)}
                             for m in played.members]}

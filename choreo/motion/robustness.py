@@ -19,6 +19,8 @@ figure              range           what changes in the copy of ``robot.mj_model
   (same seed, same copies); :func:`variant_model` builds the copy (the robot is never touched).
 - :func:`play_robust` plays dances on every copy in one batch and gives each dance's
   :class:`Robustness`: its mean completion ratio over the copies and the share that completed.
+- :func:`robust_members` gives copies as members of a :class:`choreo.motion.servos.ServoEnsemble`
+  (:class:`RobustMember`), so that ``choreo dance`` verifies on them beside the servo variants.
 
 Everything is scaled from the robot's own compiled model, so it works for any robot.
 """
@@ -26,6 +28,7 @@ Everything is scaled from the robot's own compiled model, so it works for any ro
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -108,6 +111,36 @@ def variant_model(robot: Robot, variant: RobotVariant) -> mujoco.MjModel:
     m.body_inertia[:] *= scale[:, None]
     mujoco.mj_setConst(m, mujoco.MjData(m))
     return m
+
+
+@dataclass(frozen=True)
+class RobustMember:
+    """One perturbed copy as a member of a servo ensemble: ``copy``'s figures, its latency in s."""
+
+    name: str
+    copy: RobotVariant
+    latency_s: float
+
+    nominal = False
+
+    def model(self, robot: Robot) -> mujoco.MjModel:
+        return variant_model(robot, self.copy)
+
+    def describe(self) -> str:
+        c = self.copy
+        return (f"friction x{c.friction:.2f}, link masses x0.9-1.1, torso +{100 * c.torso:.0f} %, "
+                f"kp x{c.kp:.2f}, damping x{c.damping:.2f}, latency {1000 * self.latency_s:.0f} ms")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, **self.copy.to_dict(), "latency_s": round(self.latency_s, 6)}
+
+
+def robust_members(robot: Robot, count: int, seed: int = 0) -> tuple[RobustMember, ...]:
+    """The first ``count`` copies of :func:`robot_variants` (``seed``) as ensemble members, named
+    ``perturbed 1``, ``perturbed 2``, ..."""
+    period = robot.config.substeps * float(robot.mj_model.opt.timestep)
+    return tuple(RobustMember(f"perturbed {i + 1}", v, v.latency_periods * period)
+                 for i, v in enumerate(robot_variants(count, seed)))
 
 
 def play_robust(robot: Robot, trajectories: list[Trajectory], count: int, seed: int = 0,

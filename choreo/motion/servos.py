@@ -95,6 +95,10 @@ class ServoVariant:
         """Whether the variant is the robot's own servo model."""
         return self.latency_s == 0.0 and all(getattr(self, f).nominal for f in _FIGURES)
 
+    def model(self, robot: Robot) -> mujoco.MjModel | None:
+        """The scene of this member (:func:`servo_model`); None for the robot's own (``robot.mj_model``)."""
+        return None if self.nominal else servo_model(robot, self)
+
     def describe(self) -> str:
         """``kp x0.5, torque =5, latency 20 ms`` (``nominal`` when nothing changes); ``damping+kv`` when
         both dampings change alike."""
@@ -303,12 +307,16 @@ class EnsembleResult:
 
 class ServoEnsemble:
     """A robot's servo variants, compiled once, played as one batch on a :class:`Simulator`
-    (one rollout per member, on the simulator's threads)."""
+    (one rollout per member, on the simulator's threads).
 
-    def __init__(self, robot: Robot, variants: tuple[ServoVariant, ...] | list[ServoVariant]) -> None:
+    A member is a :class:`ServoVariant` or anything with its ``name``, ``latency_s``, ``nominal``,
+    ``describe()``, ``to_dict()`` and ``model(robot)`` (the perturbed copies of
+    :class:`choreo.motion.robustness.RobustMember`)."""
+
+    def __init__(self, robot: Robot, variants: tuple[Any, ...] | list[Any]) -> None:
         self.robot = robot
         self.variants = tuple(variants)
-        self.models = [None if v.nominal else servo_model(robot, v) for v in self.variants]
+        self.models = [v.model(robot) for v in self.variants]
 
     def plays(self, trajectories: list[Trajectory]) -> tuple[list[Trajectory], list[mujoco.MjModel | None]]:
         """Every trajectory on every member, member by member: the dances (each member's latency
