@@ -81,11 +81,10 @@ class _Attempts:
 
 @dataclass
 class _Progress:
-    """Where a repair stands: the dance it has now, that dance's verdict, and the earliest fall (s)."""
+    """Where a repair stands: the dance it has now and that dance's verdict."""
 
     current: Trajectory
     result: SimulationResult
-    first_fall_s: float
 
 
 def repair(
@@ -106,7 +105,7 @@ def repair(
     the dance it changes. First up to ``local_rounds`` local fixes (legs towards the stand pose just
     before each fall, two strengths a spot; a dance on a servo ensemble falls at one spot after
     another); if the robot still falls, or falls again at a spot whose legs are already at the
-    stand pose, a bisection on one attenuation applied from the first trouble spot to the end, legs
+    stand pose, a bisection on one attenuation applied from the spot it falls at then to the end, legs
     first, then the whole body (``GLOBAL_ROUNDS`` verifications are kept for it). At most
     ``max_rounds`` verifications in all.
     """
@@ -118,7 +117,7 @@ def repair(
     if not result.fell:
         return RepairResult(trajectory, result, 0, False, history)
     attempt = _Attempts(verify, history)
-    state = _Progress(trajectory, result, float(result.fall_time_s))
+    state = _Progress(trajectory, result)
     local = min(local_rounds, max(max_rounds - GLOBAL_ROUNDS, min(4, max_rounds)))
     _repair_locally(robot, state, attempt, legs, make_safe, local, lead_s, fade_s)
     if state.result.fell:
@@ -135,7 +134,6 @@ def _repair_locally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np
     strength: dict[int, float] = {}
     while state.result.fell and attempt.rounds < max_rounds:
         t_f = float(state.result.fall_time_s)
-        state.first_fall_s = min(state.first_fall_s, t_f)
         key = int(t_f // 2.0)  # falls within the same 2 s are the same trouble spot
         if strength.get(key, 0.0) >= 1.0:
             return
@@ -157,10 +155,12 @@ def _tail_weights(trajectory: Trajectory, start_s: float, fade_s: float) -> np.n
 def _repair_globally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np.ndarray,
                      make_safe: Callable[[Trajectory], Trajectory], max_rounds: int, lead_s: float,
                      fade_s: float) -> None:
-    """The smallest attenuation from the first trouble spot on that completes: the legs first; if
-    the legs at the stand pose still fall, they stay there and the whole body is attenuated."""
+    """The smallest attenuation from the trouble spot the dance falls at now on that completes: the
+    legs first; if the legs at the stand pose still fall, they stay there and the whole body is
+    attenuated. The spots before it stand (the local fixes made them, or they always did), and the
+    simulation up to the attenuation's start is the same, so the dance before it is left as it is."""
     base = state.current
-    start = max(0.0, state.first_fall_s - 2.0 * lead_s)
+    start = max(0.0, float(state.result.fall_time_s) - 2.0 * lead_s)
     for joints, label in ((legs, "legs"), (np.ones(robot.dof, dtype=bool), "whole_body")):
         if attempt.rounds >= max_rounds:
             return
