@@ -81,10 +81,11 @@ class _Attempts:
 
 @dataclass
 class _Progress:
-    """Where a repair stands: the dance it has now and that dance's verdict."""
+    """Where a repair stands: the dance it has now, that dance's verdict, and the earliest fall (s)."""
 
     current: Trajectory
     result: SimulationResult
+    first_fall_s: float
 
 
 def repair(
@@ -105,9 +106,9 @@ def repair(
     the dance it changes. First up to ``local_rounds`` local fixes (legs towards the stand pose just
     before each fall, two strengths a spot; a dance on a servo ensemble falls at one spot after
     another); if the robot still falls, or falls again at a spot whose legs are already at the
-    stand pose, a bisection on one attenuation applied from the spot it falls at then to the end, legs
-    first, then the whole body (``GLOBAL_ROUNDS`` verifications are kept for it). At most
-    ``max_rounds`` verifications in all.
+    stand pose, a bisection on one attenuation of the tail: the legs from the spot it falls at then;
+    if that falls, from the first trouble spot, the legs, then the whole body (``GLOBAL_ROUNDS``
+    verifications are kept for it). At most ``max_rounds`` verifications in all.
     """
     legs = _joint_mask(robot, LOWER_BODY_CHAINS)
     if not legs.any():
@@ -117,7 +118,7 @@ def repair(
     if not result.fell:
         return RepairResult(trajectory, result, 0, False, history)
     attempt = _Attempts(verify, history)
-    state = _Progress(trajectory, result)
+    state = _Progress(trajectory, result, float(result.fall_time_s))
     local = min(local_rounds, max(max_rounds - GLOBAL_ROUNDS, min(4, max_rounds)))
     _repair_locally(robot, state, attempt, legs, make_safe, local, lead_s, fade_s)
     if state.result.fell:
@@ -134,6 +135,7 @@ def _repair_locally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np
     strength: dict[int, float] = {}
     while state.result.fell and attempt.rounds < max_rounds:
         t_f = float(state.result.fall_time_s)
+        state.first_fall_s = min(state.first_fall_s, t_f)
         key = int(t_f // 2.0)  # falls within the same 2 s are the same trouble spot
         if strength.get(key, 0.0) >= 1.0:
             return
@@ -155,39 +157,50 @@ def _tail_weights(trajectory: Trajectory, start_s: float, fade_s: float) -> np.n
 def _repair_globally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np.ndarray,
                      make_safe: Callable[[Trajectory], Trajectory], max_rounds: int, lead_s: float,
                      fade_s: float) -> None:
-    """The smallest attenuation from the trouble spot the dance falls at now on that completes: the
-    legs first; if the legs at the stand pose still fall, they stay there and the whole body is
-    attenuated. The spots before it stand (the local fixes made them, or they always did), and the
-    simulation up to the attenuation's start is the same, so the dance before it is left as it is."""
+    """The smallest attenuation of the dance's tail that completes. First the legs from the spot the
+    dance falls at now: the spots before it stand (the local fixes made them, or they always did) and
+    stay as they are. If that falls (the legs' turn to the stand pose comes too late), from the first
+    trouble spot on: the legs, and if the legs at the stand pose still fall, they stay there and the
+    whole body is attenuated."""
+    late = max(0.0, float(state.result.fall_time_s) - 2.0 * lead_s)
+    early = max(0.0, state.first_fall_s - 2.0 * lead_s)
+    if late > early and attempt.rounds < max_rounds:
+        weights = _tail_weights(state.current, late, fade_s)
+        full = make_safe(attenuate(robot, state.current, weights, legs))
+        full_result = attempt(full, {"stage": "global", "joints": "legs", "from_s": round(late, 3), "amount": 1.0})
+        if not full_result.fell:
+            state.current, state.result = _bisect_amount(robot, state.current, weights, legs, "legs", full,
+                                                         full_result, attempt, make_safe, max_rounds, late)
+            return
     base = state.current
-    start = max(0.0, float(state.result.fall_time_s) - 2.0 * lead_s)
     for joints, label in ((legs, "legs"), (np.ones(robot.dof, dtype=bool), "whole_body")):
         if attempt.rounds >= max_rounds:
             return
-        weights = _tail_weights(base, start, fade_s)  # on the dance attenuated now: make_safe changes lengths
+        weights = _tail_weights(base, early, fade_s)  # on the dance attenuated now: make_safe changes lengths
         full = make_safe(attenuate(robot, base, weights, joints))
-        full_result = attempt(full, {"stage": "global", "joints": label, "amount": 1.0})
+        full_result = attempt(full, {"stage": "global", "joints": label, "from_s": round(early, 3), "amount": 1.0})
         if full_result.fell:
             if label == "legs":
                 base = full  # keep the legs still and go on with the arms
             state.current, state.result = full, full_result
             continue
         state.current, state.result = _bisect_amount(robot, base, weights, joints, label, full, full_result,
-                                                     attempt, make_safe, max_rounds)
+                                                     attempt, make_safe, max_rounds, early)
         return
 
 
 def _bisect_amount(robot: Robot, base: Trajectory, weights: np.ndarray, joints: np.ndarray, label: str,
                    full: Trajectory, full_result: SimulationResult, attempt: _Attempts,
                    make_safe: Callable[[Trajectory], Trajectory],
-                   max_rounds: int) -> tuple[Trajectory, SimulationResult]:
+                   max_rounds: int, start_s: float) -> tuple[Trajectory, SimulationResult]:
     """Bisect the fraction of ``weights`` (T,) on ``base`` (T frames) that still completes, starting
     from ``full`` (fraction 1, which completes), to within 0.13: the least-changed dance and its verdict."""
     best, best_result, lo, hi = full, full_result, 0.0, 1.0
     while attempt.rounds < max_rounds and hi - lo > 0.13:
         mid = 0.5 * (lo + hi)
         candidate = make_safe(attenuate(robot, base, mid * weights, joints))
-        outcome = attempt(candidate, {"stage": "global", "joints": label, "amount": round(mid, 3)})
+        outcome = attempt(candidate, {"stage": "global", "joints": label, "from_s": round(start_s, 3),
+                                      "amount": round(mid, 3)})
         if outcome.fell:
             lo = mid
         else:
