@@ -58,6 +58,21 @@ def test_batch_matches_single_and_stops_early(tiny_robot):
     assert batch[0].simulated_s == pytest.approx(4.0, abs=0.02)
 
 
+def test_a_batch_asked_only_whether_all_stand_stops_at_its_first_fall(tiny_robot):
+    """``stop_batch_at_fall``: the whole batch stops after the chunk of the first fall, whose time is
+    the full playback's; :meth:`Simulator.all_stand` answers as playing everything would."""
+    stand, fall = np.zeros((1500, 3)), np.zeros((1500, 3))
+    fall[50:, 1:] = 1.4  # falls at about 0.6 s
+    with Simulator(tiny_robot, nthread=2) as sim:
+        trajs = [Trajectory.from_fps(tiny_robot.joint_names, a) for a in (stand, fall, stand)]
+        full = sim.play_many(trajs)
+        cut = sim.play_many(trajs, stop_batch_at_fall=True)
+        assert cut[1].fall_time_s == full[1].fall_time_s and not cut[0].fell and not cut[2].fell
+        assert cut[0].simulated_s < 2.5 < full[0].simulated_s  # stopped with the fall, not at 15 s
+        assert not sim.all_stand(trajs) and sim.all_stand([trajs[0], trajs[2]])
+        assert sim.all_stand([trajs[0]], models=[tiny_robot.mj_model])
+
+
 def test_joint_mismatch_is_an_error(tiny_robot):
     from choreo.errors import TrajectoryError
 

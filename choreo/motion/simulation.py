@@ -281,22 +281,33 @@ class Simulator:
 
     def play_many(self, trajectories: list[Trajectory], stop_at_fall: bool = True,
                   progress: SimulationProgress | None = None,
-                  models: Sequence[mujoco.MjModel | None] | None = None) -> list[SimulationResult]:
+                  models: Sequence[mujoco.MjModel | None] | None = None,
+                  stop_batch_at_fall: bool = False) -> list[SimulationResult]:
         """Play several dances of possibly different lengths together.
 
         ``progress(done_s, total_s)`` is called after each chunk with the simulated time of the
         batch (its longest dance: ``total_s``), and with ``(total_s, total_s)`` at the end.
         ``models``: one scene per dance to play it on (the robot's layout, e.g. servo variants of
         :mod:`choreo.motion.servos`; None: this simulator's own), so one batch plays a dance on
-        several servo models at once.
+        several servo models at once. ``stop_batch_at_fall``: the whole batch stops after the chunk
+        (:data:`CHUNK_S`) in which a dance first falls or diverges, for a test that only asks whether
+        every dance stands (:meth:`all_stand`); the earliest fall is among the results, and a dance
+        cut short shows it in its ``simulated_s`` (below its duration, no fall).
         """
         ordered = [t.reorder(self.robot.joint_names) for t in trajectories]
         if models is not None and len(models) != len(ordered):
             raise ValueError(f"{len(models)} models for {len(ordered)} dances")
         scenes = [self.model if m is None else _same_layout(self.robot.mj_model, m)
                   for m in (models if models is not None else [None] * len(ordered))]
-        outcomes = self._run(ordered, stop_at_fall, progress, scenes)
+        outcomes = self._run(ordered, stop_at_fall, progress, scenes, stop_batch_at_fall)
         return [self._result(traj, out) for traj, out in zip(ordered, outcomes)]
+
+    def all_stand(self, trajectories: list[Trajectory],
+                  models: Sequence[mujoco.MjModel | None] | None = None) -> bool:
+        """Whether the robot stands through every one of ``trajectories`` (on ``models`` as in
+        :meth:`play_many`): the same answer as playing them all, stopped at the first fall."""
+        results = self.play_many(trajectories, models=models, stop_batch_at_fall=True)
+        return not any(r.fell for r in results)
 
     def play_angles(self, angles: np.ndarray, fps: float = FPS, stop_at_fall: bool = True) -> list[SimulationResult]:
         """Play a batch ``angles`` (B, T, J) sampled at ``fps``; columns in :attr:`Robot.joint_names` order."""
@@ -341,13 +352,19 @@ class Simulator:
                 out.diverged(*diverged)
         return states, outcomes
 
+    def _fell_within(self, traj: Trajectory, out: _Outcome) -> bool:
+        """Whether ``out`` holds a fall (a divergence is one too) within the dance, as :meth:`_result` keeps it."""
+        return out.fall_step is not None and out.fall_step * self.timestep <= traj.duration_s
+
     def _run(self, trajs: list[Trajectory], stop_at_fall: bool, progress: SimulationProgress | None,
-             scenes: list[mujoco.MjModel]) -> list[_Outcome]:
+             scenes: list[mujoco.MjModel], stop_batch: bool = False) -> list[_Outcome]:
         m = self.model
         total_ticks = [max(1, math.ceil(t.duration_s / self.control_period - 1e-9)) for t in trajs]
         states, outcomes = self._start(trajs)
         chunk_ticks = max(1, round(CHUNK_S / self.control_period))
         active = [i for i, out in enumerate(outcomes) if out.fall_step is None]
+        if stop_batch and any(self._fell_within(t, o) for t, o in zip(trajs, outcomes)):
+            active = []
         tick = 0
         while active:
             steps = chunk_ticks * self.substeps
@@ -371,6 +388,8 @@ class Simulator:
                 if tick + ticks < total_ticks[i] and outcomes[i].unstable_step is None \
                         and not (stop_at_fall and outcomes[i].fall_step is not None):
                     next_active.append(i)
+            if stop_batch and any(self._fell_within(trajs[i], outcomes[i]) for i in active):
+                next_active = []
             active = next_active
             tick += chunk_ticks
             if progress is not None:

@@ -67,4 +67,4 @@ class Margin:
             trajs, models = self._best.plays(dances)
         noisy = self.noisy(dances)
         trajs, models = list(trajs) + noisy, list(models) + [None] * len(noisy)
-        return not trajs or not any(r.fell for r in simulator.play_many(trajs, models=models))
+        return not trajs or simulator.all_stand(trajs, models=models)

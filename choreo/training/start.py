@@ -72,12 +72,14 @@ def legs_as_g_moves(G: Generator, base: np.ndarray, support: np.ndarray, deviati
 
 
 def first_fall(results: list[SimulationResult], names: list[str]) -> str:
-    """The earliest fall of ``results`` (one a dance of ``names``) in words, '' if none fell."""
+    """The earliest fall of ``results`` (one a dance of ``names``) in words, '' if none fell; "at
+    least" where the batch stopped at that fall (:meth:`Simulator.play_many`'s ``stop_batch_at_fall``)."""
     fell = [(r.fall_time_s, n, r.fall_reason) for r, n in zip(results, names) if r.fell]
     if not fell:
         return ""
     t, name, why = min(fell, key=lambda f: f[0])
-    return f"{len(fell)} of {len(results)} dances fall, {name} first at {t:.1f} s ({why})"
+    cut = any(not r.fell and r.simulated_s + 1e-9 < r.duration_s for r in results)
+    return f"{'at least ' if cut else ''}{len(fell)} of {len(results)} dances fall, {name} first at {t:.1f} s ({why})"
 
 
 class BaseTest:
@@ -130,7 +132,7 @@ class BaseTest:
         """Whether MuJoCo keeps the robot standing through every training dance at these shares."""
         self.held[:], self.over[:] = 0.0, 0.0
         trajs = [Trajectory.from_fps(self.robot.joint_names, self.dance(d.angles, body, legs)) for d in self.dances]
-        results = self.simulator.play_many(trajs)
+        results = self.simulator.play_many(trajs, stop_batch_at_fall=True)
         self.last = first_fall(results, [d.name for d in self.dances])
         return not self.last
 

@@ -302,9 +302,8 @@ class Trainer:
             _, dances = self._stabilize([self.G(f)[0] for f in self.data.features + self.data.stability_features])
         trajectories = [Trajectory.from_fps(self.robot.joint_names, a) for a in dances]
         margin = self.margin.plays(trajectories)  # the start must be stable as the epochs count it
-        results = self.simulator.play_many(trajectories + [t for t, _ in margin],
-                                           models=[None] * len(trajectories) + [m for _, m in margin])
-        return all(not r.fell for r in results)
+        return self.simulator.all_stand(trajectories + [t for t, _ in margin],
+                                        models=[None] * len(trajectories) + [m for _, m in margin])
 
     def adversarial_epoch(self) -> dict[str, Any]:
         """One epoch of the adversarial phase (module docstring, steps a-d); returns its metrics record."""
