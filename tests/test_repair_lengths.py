@@ -118,23 +118,24 @@ def test_a_dance_still_falling_when_the_rounds_run_out_is_refused_and_not_writte
 
 
 def test_the_global_stage_leaves_the_spots_the_local_fixes_made_stand_as_they_are():
-    """Two tips 4 s apart on the tiny biped (its legs labelled right): one local round makes the
-    first stand, and the global stage then acts from 3 s before the second fall on, not from the
-    first trouble spot: the dance before that is the locally fixed one, bit for bit."""
+    """Two tips 8 s apart on the tiny biped (its legs labelled right): one local round makes the
+    first stand, and the global stage then acts from 6 s (4 leads) before the second fall on, not
+    from the first trouble spot: the dance before that is the locally fixed one, to rounding."""
     robot = Robot.from_dir(DATA / "tiny_biped")
-    t = np.arange(0.0, 10.0, 0.01)
-    tips = sum(np.clip(1.0 - np.abs(t - c) / 0.4, 0.0, 1.0) for c in (2.0, 6.0))[:, None]
+    t = np.arange(0.0, 14.0, 0.01)
+    tips = sum(np.clip(1.0 - np.abs(t - c) / 0.4, 0.0, 1.0) for c in (2.0, 10.0))[:, None]
     dance = Trajectory(robot.joint_names, t, robot.stand_pose + tips * (HIPS_FORWARD - robot.stand_pose), {})
     resafe = partial(make_safe, robot, ramps=True)
     with Simulator(robot, nthread=1) as sim:
         local = repair(robot, dance, sim.play, make_safe=resafe, local_rounds=1, max_rounds=1)
         fixed = repair(robot, dance, sim.play, make_safe=resafe, local_rounds=1)
     first, second = fixed.history[0]["fall_time_s"], local.history[-1]["fall_time_s"]
-    assert first < 2.5 and 5.0 < second < 6.5  # the local round moved the fall to the second tip
+    assert first < 2.5 and 9.0 < second < 10.5  # the local round moved the fall to the second tip
     assert fixed.completed and any(h.get("stage") == "global" for h in fixed.history)
-    n = int(np.sum(local.trajectory.times < second - 3.0 - 0.5))  # the global attenuation fades in from here
+    n = int(np.sum(local.trajectory.times < second - 6.0 - 0.5))  # the global attenuation fades in from here
+    assert local.trajectory.times[n] > 3.0  # past the first tip's local window
     np.testing.assert_array_equal(fixed.trajectory.times[:n], local.trajectory.times[:n])
     np.testing.assert_allclose(fixed.trajectory.angles[:n], local.trajectory.angles[:n], rtol=0, atol=1e-12)
-    after = (fixed.trajectory.times > second - 3.0) & (fixed.trajectory.times < second)
+    after = (fixed.trajectory.times > second - 6.0) & (fixed.trajectory.times < second)
     assert np.abs(fixed.trajectory.angles[after] - robot.stand_pose).max() \
         < 0.9 * np.abs(local.trajectory.sample(fixed.trajectory.times[after]) - robot.stand_pose).max()

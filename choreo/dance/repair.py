@@ -157,12 +157,12 @@ def _tail_weights(trajectory: Trajectory, start_s: float, fade_s: float) -> np.n
 def _repair_globally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np.ndarray,
                      make_safe: Callable[[Trajectory], Trajectory], max_rounds: int, lead_s: float,
                      fade_s: float) -> None:
-    """The smallest attenuation of the dance's tail that completes. First the legs from the spot the
-    dance falls at now: the spots before it stand (the local fixes made them, or they always did) and
-    stay as they are. If that falls (the legs' turn to the stand pose comes too late), from the first
+    """The smallest attenuation of the dance's tail that completes. First the legs from ``4 lead_s``
+    before the spot the dance falls at now: the spots before it stand (the local fixes made them, or
+    they always did) and stay as they are. If that falls (the legs' turn to the stand pose comes too late), from the first
     trouble spot on: the legs, and if the legs at the stand pose still fall, they stay there and the
     whole body is attenuated."""
-    late = max(0.0, float(state.result.fall_time_s) - 2.0 * lead_s)
+    late = max(0.0, float(state.result.fall_time_s) - 4.0 * lead_s)  # 2 lead_s was too late on NAO's R_3
     early = max(0.0, state.first_fall_s - 2.0 * lead_s)
     if late > early and attempt.rounds < max_rounds:
         weights = _tail_weights(state.current, late, fade_s)
