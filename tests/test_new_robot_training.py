@@ -114,6 +114,25 @@ def test_heavy_arms_alone_topple_the_robot_and_the_search_finds_a_share_that_sta
         assert off.body_share == 1.0 and off.fraction == 0.0  # the old rule: the stand pose, full motion
 
 
+def test_a_base_test_tries_the_dance_that_fell_first_alone_and_answers_as_playing_all(heavy):
+    """Two gentle dances and a swing that topples the robot: once the swing has fallen, the next
+    test makes and plays it first and stops there; a share at which everything stands plays all."""
+    gentle = [TrainingDance.validated(f"still{k}", _swinging_dance(heavy, seed=k).features,
+                                      np.tile(heavy.stand_pose, (600, 1)), heavy.dof) for k in (1, 2)]
+    dances = gentle + [_swinging_dance(heavy)]
+    cfg = _config(reaction_limit=False)
+    G = build_generator(heavy, cfg, dances, "cpu")
+    with Simulator(heavy, nthread=1) as sim:
+        test = start.BaseTest(heavy, dances, cfg, G, sim, heavy.stand_pose, stages=False)
+        made = []
+        dance = test.dance
+        test.dance = lambda human, body, legs: (made.append(len(made)), dance(human, body, legs))[1]
+        assert not test.stands(1.0, 0.0) and "swing0" in test.last and len(made) == 3
+        assert not test.stands(1.0, 0.0) and len(made) == 4  # the swing alone, first: it falls again
+        assert test.last.startswith("at least 1 of 3 dances fall, swing0 first")
+        assert test.stands(0.0, 0.0) and len(made) == 7  # nothing moves: every dance made and played
+
+
 def test_the_reaction_limit_holds_the_arms_back_only_where_the_feet_cannot_hold_them(heavy):
     dance = _burst_dance(heavy)
     cfg = _config()  # reaction_limit: the default

@@ -71,15 +71,17 @@ def legs_as_g_moves(G: Generator, base: np.ndarray, support: np.ndarray, deviati
         return G.place(tensor(deviation)[None], base=tensor(base), support=tensor(support), fade=fade)[0].cpu().numpy()
 
 
-def first_fall(results: list[SimulationResult], names: list[str]) -> str:
-    """The earliest fall of ``results`` (one a dance of ``names``) in words, '' if none fell; "at
-    least" where the batch stopped at that fall (:meth:`Simulator.play_many`'s ``stop_batch_at_fall``)."""
+def first_fall(results: list[SimulationResult], names: list[str], total: int | None = None) -> str:
+    """The earliest fall of ``results`` (one a dance of ``names``, of ``total`` dances tested) in
+    words, '' if none fell; "at least" where some were not played to their end (a batch stopped at
+    that fall, :meth:`Simulator.play_many`'s ``stop_batch_at_fall``, or not played at all)."""
     fell = [(r.fall_time_s, n, r.fall_reason) for r, n in zip(results, names) if r.fell]
     if not fell:
         return ""
     t, name, why = min(fell, key=lambda f: f[0])
-    cut = any(not r.fell and r.simulated_s + 1e-9 < r.duration_s for r in results)
-    return f"{'at least ' if cut else ''}{len(fell)} of {len(results)} dances fall, {name} first at {t:.1f} s ({why})"
+    total = len(results) if total is None else total
+    cut = len(results) < total or any(not r.fell and r.simulated_s + 1e-9 < r.duration_s for r in results)
+    return f"{'at least ' if cut else ''}{len(fell)} of {total} dances fall, {name} first at {t:.1f} s ({why})"
 
 
 class BaseTest:
@@ -97,6 +99,7 @@ class BaseTest:
         self.support = support_projector(robot, base) if config.double_support else np.eye(robot.dof)
         self.stages = build_stages(robot, config.stage_config(limit), base, guards=False) if stages else None
         self.last = ""  # the last test's first fall in words ('' if everything stood)
+        self._hardest = 0  # the dance that fell first in the last test that fell
         self.held = np.zeros(3)  # with the reaction limit: frames, sum of the factor, frames over (tip, twist)
         self.over = np.zeros(2)
 
@@ -129,11 +132,25 @@ class BaseTest:
                 f"{tip:.1f} % of the frames asked for more tip and {twist:.1f} % for more twist than the feet hold")
 
     def stands(self, body: float, legs: float) -> bool:
-        """Whether MuJoCo keeps the robot standing through every training dance at these shares."""
+        """Whether MuJoCo keeps the robot standing through every training dance at these shares.
+
+        The dance that fell first in the last test is made and played first, alone: where it falls
+        again, no other dance is made (the stages are most of a test's time) or played, and
+        :meth:`held_back` covers that dance alone."""
         self.held[:], self.over[:] = 0.0, 0.0
-        trajs = [Trajectory.from_fps(self.robot.joint_names, self.dance(d.angles, body, legs)) for d in self.dances]
-        results = self.simulator.play_many(trajs, stop_batch_at_fall=True)
-        self.last = first_fall(results, [d.name for d in self.dances])
+
+        def made(i: int) -> Trajectory:
+            return Trajectory.from_fps(self.robot.joint_names, self.dance(self.dances[i].angles, body, legs))
+
+        results = {self._hardest: self.simulator.play(made(self._hardest))}
+        rest = [i for i in range(len(self.dances)) if i != self._hardest]
+        if rest and not results[self._hardest].fell:
+            results.update(zip(rest, self.simulator.play_many([made(i) for i in rest], stop_batch_at_fall=True)))
+        order = sorted(results)
+        self.last = first_fall([results[i] for i in order], [self.dances[i].name for i in order], len(self.dances))
+        fell = [i for i in order if results[i].fell]
+        if fell:
+            self._hardest = min(fell, key=lambda i: results[i].fall_time_s)
         return not self.last
 
 
