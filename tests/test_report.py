@@ -15,7 +15,7 @@ import torch
 
 from choreo.cli.main import main
 from choreo.dance.page import write_dance_page
-from choreo.dance.pipeline import make_dance
+from choreo.dance.pipeline import dance_ensemble, make_dance
 from choreo.errors import OutputExistsError
 from choreo.model.checkpoint import ModelCheckpoint, default_checkpoint, load_model
 from choreo.model.generator import Generator, GeneratorConfig
@@ -140,9 +140,9 @@ def test_the_dance_page_holds_the_verdict_the_plots_and_the_stills(nao, short_da
     source = page.read_text(encoding="utf-8")
     parsed = _parse(page)
     _self_contained(parsed, source)
-    assert parsed.tables == 1 and parsed.headers == ["servo model", "servos", "completion"]  # the ensemble
+    assert parsed.tables == 1 and parsed.headers == ["robot model", "figures", "completion"]  # the ensemble
     text = " ".join(parsed.text)
-    assert "song.wav on SoftBank NAO V6" in text and "verified on 6 servo models" in text
+    assert "song.wav on SoftBank NAO V6" in text and f"verified on {len(dance_ensemble(nao))} robot models" in text
     assert "Joint angles and beats" in text and "Fall margin" in text and "lowest margin" in text
     alts = [i["alt"] for i in parsed.images]
     assert "joint angles over time" in alts and "fall margin over time" in alts
@@ -162,7 +162,7 @@ def test_chromium_shows_the_dance_page(nao, short_dance, tmp_path):
     folder, *_ = short_dance
     page = write_dance_page(tmp_path / "show.html", nao, folder / "show.json")
     shot, dom = _chromium(page, tmp_path / "show.png")
-    _shows_the_page(shot, dom, "servo model", "song.wav on SoftBank NAO V6")
+    _shows_the_page(shot, dom, "robot model", "song.wav on SoftBank NAO V6")
 
 
 def test_a_small_video_is_inlined_and_a_large_one_linked(tmp_path):

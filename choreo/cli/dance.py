@@ -73,7 +73,7 @@ def dance_command(
         emit_json(report.to_dict())
         return
     check = report.extra.get("servo_check", {})
-    servos = f" on {len(check['members'])} servo models" if check.get("servos") == "ensemble" else ""
+    servos = f" on {len(check['members'])} robot models" if check.get("servos") == "ensemble" else ""
     status = f"[green]verified{servos}[/green]" if report.verified else "[red]UNVERIFIED (--force)[/red]"
     fell = report.repair_history[0].get("fall_time_s") if report.repair_history else None
     fixed = f", repaired (it fell at {fell:.2f} s before)" if report.repaired and fell is not None else ""

@@ -130,7 +130,7 @@ def _verdict_line(meta: dict[str, Any]) -> str:
         return "the file records no verdict"
     if not meta.get("verified"):
         return "UNVERIFIED: the dance falls in MuJoCo (written with --force)"
-    on = (f" on {len(check.get('members', []))} servo models" if check.get("servos") == "ensemble"
+    on = (f" on {len(check.get('members', []))} robot models" if check.get("servos") == "ensemble"
           else " on the robot's own servo model")
     return ("repaired, then verified" if meta.get("repaired") else "verified") + on
 
@@ -149,8 +149,9 @@ def _verdict(meta: dict[str, Any], run: Any) -> list:
         rows = tuple((str(m.get("member", "")), str(m.get("servos", "")),
                       "diverged" if m.get("completion_ratio") is None else f"{100 * m['completion_ratio']:.1f} %")
                      for m in members)
-        blocks.append(Table(("servo model", "servos", "completion"), rows,
-                            caption=f"the servo ensemble the dance was verified on; ranges: {check.get('ranges', '-')}"))
+        blocks.append(Table(("robot model", "figures", "completion"), rows,
+                            caption="the robot models the dance was verified on (servo variants, perturbed "
+                                    f"copies); servo ranges: {check.get('ranges', '-')}"))
     elif check.get("servos") == "nominal":
         blocks.append(Note("verified on the robot's own servo model only (--verify nominal)"))
     return blocks
