@@ -22,7 +22,9 @@ def seed_everything(seed: int, threads: int | None = None) -> None:
     if threads is not None:
         torch.set_num_threads(max(1, threads))
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True, warn_only=True)
+        # the flag torch.use_deterministic_algorithms sets; that function also imports torch._inductor
+        # and with it triton's native library (seconds, and it crashed a loaded test run on import)
+        torch._C._set_deterministic_algorithms(True, warn_only=True)
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
 

@@ -812,3 +812,17 @@ def test_trainer_simulates_and_imitates_the_balanced_dance(nao, clip, tmp_path):
     (trainer.G(trainer.data.features[0])[0] + shift).pow(2).sum().backward()
     np.testing.assert_allclose(weight.grad.numpy(), through_filter.numpy(), rtol=1e-4, atol=1e-6)
     trainer.close()
+
+
+def test_seeding_for_a_training_asks_for_deterministic_kernels_without_loading_the_compiler():
+    """``seed_everything(seed, threads)`` turns torch's deterministic-algorithms flag on (warnings
+    only) and leaves torch's compiler stack unloaded: importing it loads triton's native library,
+    which crashed a test run under load (a fresh process, so nothing else has loaded it)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, torch; from choreo.runtime import seed_everything; seed_everything(3, threads=1); "
+            "print(torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled(), "
+            "torch.get_num_threads(), 'torch._inductor' in sys.modules, 'triton' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["True", "True", "1", "False", "False"]
