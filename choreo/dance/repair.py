@@ -159,9 +159,9 @@ def _repair_globally(robot: Robot, state: _Progress, attempt: _Attempts, legs: n
                      fade_s: float) -> None:
     """The smallest attenuation of the dance's tail that completes. First the legs from ``4 lead_s``
     before the spot the dance falls at now: the spots before it stand (the local fixes made them, or
-    they always did) and stay as they are. If that falls (the legs' turn to the stand pose comes too late), from the first
-    trouble spot on: the legs, and if the legs at the stand pose still fall, they stay there and the
-    whole body is attenuated."""
+    they always did) and stay as they are. If that falls (the legs' turn to the stand pose comes too
+    late), from the first trouble spot on: the legs, and if the legs at the stand pose still fall,
+    they stay there and the whole body is attenuated."""
     late = max(0.0, float(state.result.fall_time_s) - 4.0 * lead_s)  # 2 lead_s was too late on NAO's R_3
     early = max(0.0, state.first_fall_s - 2.0 * lead_s)
     if late > early and attempt.rounds < max_rounds:

@@ -128,8 +128,7 @@ def fall_margin(robot: Robot, trajectory: Trajectory, duration_s: float | None =
     for ``duration_s`` (s; default the dance's length). The physics goes on after a fall."""
     traj = trajectory.reorder(robot.joint_names)
     m, soles = robot.mj_model, Soles(robot)
-    substeps = robot.config.substeps
-    period = substeps * float(m.opt.timestep)
+    substeps, period = robot.config.substeps, robot.control_period_s
     total = traj.duration_s if duration_s is None else float(duration_s)
     ticks = max(1, int(np.ceil(total / period - 1e-9)))
     ctrl = robot.ctrl_from_angles(traj.sample(np.arange(ticks) * period))

@@ -138,8 +138,7 @@ class RobustMember:
 def robust_members(robot: Robot, count: int, seed: int = 0) -> tuple[RobustMember, ...]:
     """The first ``count`` copies of :func:`robot_variants` (``seed``) as ensemble members, named
     ``perturbed 1``, ``perturbed 2``, ..."""
-    period = robot.config.substeps * float(robot.mj_model.opt.timestep)
-    return tuple(RobustMember(f"perturbed {i + 1}", v, v.latency_periods * period)
+    return tuple(RobustMember(f"perturbed {i + 1}", v, v.latency_periods * robot.control_period_s)
                  for i, v in enumerate(robot_variants(count, seed)))
 
 

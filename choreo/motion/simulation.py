@@ -318,10 +318,8 @@ class Simulator:
     # ------------------------------------------------------------------------------------------
     def _result(self, traj: Trajectory, out: _Outcome) -> SimulationResult:
         """The :class:`SimulationResult` of one rollout's events; events after the dance's end are dropped."""
-        fall_time = None if out.fall_step is None else out.fall_step * self.timestep
-        reason = out.reason
-        if fall_time is not None and fall_time > traj.duration_s:
-            fall_time, reason = None, None
+        fell = self._fell_within(traj, out)
+        fall_time, reason = (out.fall_step * self.timestep, out.reason) if fell else (None, None)
         unstable_time = None if out.unstable_step is None else out.unstable_step * self.timestep
         instability = out.instability
         if unstable_time is not None and unstable_time > traj.duration_s:
@@ -353,7 +351,8 @@ class Simulator:
         return states, outcomes
 
     def _fell_within(self, traj: Trajectory, out: _Outcome) -> bool:
-        """Whether ``out`` holds a fall (a divergence is one too) within the dance, as :meth:`_result` keeps it."""
+        """Whether ``out`` holds a fall (a divergence is one too) within the dance: :meth:`_result`
+        drops one after the dance's end."""
         return out.fall_step is not None and out.fall_step * self.timestep <= traj.duration_s
 
     def _run(self, trajs: list[Trajectory], stop_at_fall: bool, progress: SimulationProgress | None,

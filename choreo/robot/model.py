@@ -83,6 +83,11 @@ class Robot:
         return compile_scene(self.config)
 
     @cached_property
+    def control_period_s(self) -> float:
+        """s between commands in the compiled scene: ``substeps`` physics steps of its timestep."""
+        return self.config.substeps * float(self.mj_model.opt.timestep)
+
+    @cached_property
     def _ctrl_map(self) -> tuple[np.ndarray, np.ndarray]:
         m = self.mj_model
         index = {n: i for i, n in enumerate(self.joint_names)}
