@@ -61,7 +61,7 @@ def _tipping_dance(robot: Robot, fps: float, seconds: float = 6.0) -> Trajectory
 @pytest.mark.parametrize("local_rounds", [0, 4])
 def test_repair_reaches_the_whole_body_whatever_make_safe_does_to_the_length(biped, fps, change, local_rounds):
     dance = _tipping_dance(biped, fps)
-    resafe = partial(make_safe, biped, ramps=True)  # the pipeline's re-safing
+    resafe = partial(make_safe, biped, ramps=True)  # its ramps lengthen a dance, its resampling shortens one
     safe_frames = resafe(dance).frames
     assert (safe_frames < dance.frames) if change == "shortens" else (safe_frames > dance.frames)
     with Simulator(biped, nthread=1) as sim:
@@ -139,3 +139,42 @@ def test_the_global_stage_leaves_the_spots_the_local_fixes_made_stand_as_they_ar
     after = (fixed.trajectory.times > second - 6.0) & (fixed.trajectory.times < second)
     assert np.abs(fixed.trajectory.angles[after] - robot.stand_pose).max() \
         < 0.9 * np.abs(local.trajectory.sample(fixed.trajectory.times[after]) - robot.stand_pose).max()
+
+
+def test_the_global_stage_tries_its_least_attenuation_first_and_stops_where_that_stands():
+    """A tip the legs' weakest tail attenuation (1/8) saves: the global stage verifies that one
+    alone (a verification that stands plays every servo model to the end; one that falls stops at
+    the fall), where bisecting down from the full attenuation took four."""
+    robot = Robot.from_dir(DATA / "tiny_biped")
+    t = np.arange(0.0, 14.0, 0.01)
+    tip = 0.6 * np.clip(1.0 - np.abs(t - 8.0) / 0.4, 0.0, 1.0)[:, None]
+    dance = Trajectory(robot.joint_names, t, robot.stand_pose + tip * (HIPS_FORWARD - robot.stand_pose), {})
+    resafe = partial(make_safe, robot, ramps=False)
+    with Simulator(robot, nthread=1) as sim:
+        assert sim.play(dance).fell
+        fixed = repair(robot, dance, sim.play, make_safe=resafe, local_rounds=0)
+        harder = Trajectory(robot.joint_names, t, robot.stand_pose + 0.65 / 0.6 * tip * (HIPS_FORWARD - robot.stand_pose), {})
+        bisected = repair(robot, harder, sim.play, make_safe=resafe, local_rounds=0)
+    assert fixed.completed and [(h["stage"], h["amount"]) for h in fixed.history[1:]] == [("global", 0.125)]
+    amounts = [h["amount"] for h in bisected.history[1:]]
+    assert bisected.completed and amounts[:2] == [0.125, 1.0] and bisected.history[1]["fall_time_s"] is not None
+    passed = [h["amount"] for h in bisected.history[1:] if h["fall_time_s"] is None]
+    fell = [h["amount"] for h in bisected.history[1:] if h["fall_time_s"] is not None]
+    assert min(passed) > max(fell) and min(passed) - max(fell) <= 0.13  # the least that stands, to 1/8
+
+
+def test_a_dance_written_unverified_records_every_servo_model_played_in_full(biped, falling_model, tmp_path):
+    """The repair plays a candidate that falls on one member only until that fall on the others; the
+    verdict written with ``--force`` is played in full on every member, as a fresh check plays it."""
+    from choreo.dance.pipeline import dance_ensemble
+    from choreo.motion.servos import ServoEnsemble
+
+    out = tmp_path / "dance.csv"
+    report = make_dance(_song(tmp_path / "song.wav"), biped, out, checkpoint=falling_model, max_repair_rounds=2,
+                        force=True)
+    assert not report.verified and out.exists()
+    recorded = [m["completion_ratio"] for m in report.extra["servo_check"]["members"]]
+    with Simulator(biped, nthread=2) as sim:
+        fresh = ServoEnsemble(biped, dance_ensemble(biped)).play(sim, read_dance(out, biped))
+    assert recorded == pytest.approx([m.result.completion_ratio for m in fresh.members], abs=1e-6)
+    assert report.completion_ratio == pytest.approx(fresh.worst.result.completion_ratio, abs=1e-6)

@@ -187,6 +187,33 @@ def test_one_batch_on_several_servo_models_plays_each_as_its_own_simulator_would
     assert not batch.passed and batch.worst.result.fall_time_s == min(r.fall_time_s for r in alone if r.fell)
 
 
+def test_an_ensemble_led_by_the_member_a_dance_fell_on_finds_the_same_worst_member(nao):
+    """``lead``: the member played first, alone; where it falls the others are played only until
+    then (``partial``), and the verdict (the worst member, its fall) is the full batch's; where it
+    stands, every member's result is the full batch's."""
+    variants = [v for v in servo_ensemble(nao, random_members=1) if v.name in ("nominal", "sluggish corner",
+                                                                               "HULKs dynamics, choreo torque", "random 1")]
+    ensemble = ServoEnsemble(nao, variants)
+    weak = [v.name for v in variants].index("HULKs dynamics, choreo torque")
+    dance = _bow(nao, 1.0)
+    with Simulator(nao, nthread=2) as sim:
+        full = ensemble.play(sim, dance)
+        led = ensemble.play(sim, dance, lead=weak)
+        led_by_one_that_stands = ensemble.play(sim, dance, lead=0)
+    assert full.worst.variant.name == led.worst.variant.name == "HULKs dynamics, choreo torque"
+    assert led.worst.result.fall_time_s == full.worst.result.fall_time_s
+    assert led.partial and not full.partial and not full.passed and not led.passed
+    cut = led.members[0].result  # the nominal model stands: played only until the lead's fall
+    assert not cut.fell and cut.simulated_s < full.members[0].result.simulated_s
+    fall_s, period = full.worst.result.fall_time_s, sim.control_period
+    assert fall_s <= cut.simulated_s <= fall_s + 2 * period + 1e-9
+    assert not led_by_one_that_stands.partial
+    assert [m.result.fall_time_s for m in led_by_one_that_stands.members] == \
+        [m.result.fall_time_s for m in full.members]
+    assert [m.result.simulated_s for m in led_by_one_that_stands.members] == \
+        [m.result.simulated_s for m in full.members]
+
+
 @pytest.mark.slow
 def test_a_dance_that_falls_on_hulks_servos_is_repaired_never_exported_as_verified(nao, tmp_path):
     """The demo song on the shipped NAO model: checked on choreo's servos alone it is exported as

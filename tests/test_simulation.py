@@ -73,6 +73,23 @@ def test_a_batch_asked_only_whether_all_stand_stops_at_its_first_fall(tiny_robot
         assert sim.all_stand([trajs[0]], models=[tiny_robot.mj_model])
 
 
+def test_a_batch_played_until_a_time_finds_the_falls_before_it_and_cuts_the_rest_there(tiny_robot):
+    """``until_s``: a fall before the time is the full playback's, one after it is not played, and a
+    dance cut short says so in its ``simulated_s`` (its duration is the whole dance's)."""
+    stand, fall = np.zeros((1500, 3)), np.zeros((1500, 3))
+    fall[50:, 1:] = 1.4  # falls at about 0.6 s
+    with Simulator(tiny_robot, nthread=2) as sim:
+        trajs = [Trajectory.from_fps(tiny_robot.joint_names, a) for a in (stand, fall)]
+        full = sim.play_many(trajs)
+        late = sim.play_many(trajs, until_s=3.3)
+        early = sim.play_many(trajs, until_s=0.3)
+    assert late[1].fall_time_s == full[1].fall_time_s and 0.4 < full[1].fall_time_s < 1.0
+    assert not late[0].fell and late[0].simulated_s == pytest.approx(3.3, abs=0.011)
+    assert full[0].simulated_s == pytest.approx(15.0, abs=0.02)
+    assert late[0].duration_s == full[0].duration_s
+    assert not early[1].fell and early[1].simulated_s == pytest.approx(0.3, abs=0.011)
+
+
 def test_joint_mismatch_is_an_error(tiny_robot):
     from choreo.errors import TrajectoryError
 

@@ -108,7 +108,12 @@ def dance_ensemble(robot: Robot) -> tuple:
 
 class _Judge:
     """Plays dances for the verdict on the robot's own servo model (``nominal``) or on every member of
-    :func:`dance_ensemble` in one batch (``ensemble``: the verdict is the worst member's)."""
+    :func:`dance_ensemble` in one batch (``ensemble``: the verdict is the worst member's).
+
+    After a verdict that fell, the next dance (a repair's candidate) is played first on the member
+    it fell on, and the others only until that member's fall if it falls again
+    (:meth:`ServoEnsemble.play`'s ``lead``): a round that still falls costs the time to its fall.
+    :meth:`settle` plays a verdict cut short that way in full."""
 
     def __init__(self, robot: Robot, mode: str) -> None:
         if mode not in VERIFY_MODES:
@@ -117,26 +122,38 @@ class _Judge:
         members = len(self.ensemble.variants) if self.ensemble is not None else 1
         self.simulator = Simulator(robot, nthread=min(members, os.cpu_count() or 1))
         self.robot = robot
-        self._played: dict[int, EnsembleResult] = {}  # id of each verdict returned -> its members' results
+        self._played: dict[int, tuple[EnsembleResult, Trajectory]] = {}  # id of each verdict -> its play
+        self._lead: int | None = None  # the member the last verdict fell on
 
     def play(self, trajectory: Trajectory, progress: Any = None) -> SimulationResult:
         """The verdict on ``trajectory``: its simulation, or the worst member's."""
         if self.ensemble is None:
             return self.simulator.play(trajectory, progress=progress)
-        played = self.ensemble.play(self.simulator, trajectory, progress)
-        self._played[id(played.worst.result)] = played
-        return played.worst.result
+        played = self.ensemble.play(self.simulator, trajectory, progress, lead=self._lead)
+        worst = played.worst
+        self._lead = self.ensemble.variants.index(worst.variant) if worst.result.fell else None
+        self._played[id(worst.result)] = (played, trajectory)
+        return worst.result
+
+    def settle(self, verdict: SimulationResult) -> SimulationResult:
+        """``verdict`` (one :meth:`play` returned), or, where its members after the lead's fall were
+        played only until it, the verdict of ``trajectory`` played in full on every member."""
+        played = self._played.get(id(verdict))
+        if played is None or not played[0].partial:
+            return verdict
+        self._lead = None
+        return self.play(played[1])
 
     def worst(self, verdict: SimulationResult) -> str:
         """The servo model a fallen ``verdict`` (one :meth:`play` returned) fell on ('' for the nominal check)."""
         played = self._played.get(id(verdict))
-        return played.worst.variant.name if played is not None and verdict.fell else ""
+        return played[0].worst.variant.name if played is not None and verdict.fell else ""
 
     def record(self, verdict: SimulationResult) -> dict[str, Any]:
         """What the file says of the check that gave ``verdict``: the servo models and how each did."""
-        played = self._played.get(id(verdict))
-        if played is None:
+        if id(verdict) not in self._played:
             return {"servos": "nominal"}
+        played = self._played[id(verdict)][0]
         return {"servos": "ensemble", "passed": played.passed, "ranges": servo_ranges(self.robot).source,
                 "perturbations": {k: list(v) for k, v in PERTURBATION_RANGES.items()},
                 "members": [{"member": m.variant.name, "servos": m.variant.describe(),
@@ -266,6 +283,7 @@ def _verify(robot: Robot, dense: Trajectory, fmt: str, stages: _Stages, max_roun
             verdict = _Verdict(plan, result, repaired=False, history=[{"round": 0, "fall_time_s": result.fall_time_s}])
         else:
             verdict = _repair(robot, dense, fmt, judge, stages, max_rounds)
+            verdict.result = judge.settle(verdict.result)
         verdict.check, verdict.worst = judge.record(verdict.result), judge.worst(verdict.result)
         return verdict
     finally:
@@ -353,7 +371,7 @@ def _repair(robot: Robot, dense: Trajectory, fmt: str, judge: _Judge, stages: _S
     fall, it goes on with the exact keys as the judge. Progress counts simulations (at most
     ``max_rounds + 1``, one for the keys, ``max(2, max_rounds // 3) + 1``).
     """
-    resafe = partial(make_safe, robot, ramps=True)
+    resafe = partial(make_safe, robot, ramps=False)  # the dance has its ramps: a candidate keeps them as they are
     second_rounds = max(2, max_rounds // 3)
     with stages.stage("repair", (max_rounds + 1) + 1 + (second_rounds + 1)) as tick:
         player = _RepairJudge(robot, fmt, judge, tick)

@@ -20,7 +20,8 @@ from choreo.robot.model import Robot
 LOWER_BODY_CHAINS = ("left_leg", "right_leg", "spine")
 UPPER_BODY_CHAINS = ("left_arm", "right_arm", "head")
 GLOBAL_ROUNDS = 4
-"""Verifications kept for the global stage (its full attenuation and three bisections, to 0.125)."""
+"""Verifications kept for the global stage (:func:`_least_amount`: the least attenuation, the full one
+and two bisections)."""
 
 
 @dataclass
@@ -106,9 +107,10 @@ def repair(
     the dance it changes. First up to ``local_rounds`` local fixes (legs towards the stand pose just
     before each fall, two strengths a spot; a dance on a servo ensemble falls at one spot after
     another); if the robot still falls, or falls again at a spot whose legs are already at the
-    stand pose, a bisection on one attenuation of the tail: the legs from the spot it falls at then;
-    if that falls, from the first trouble spot, the legs, then the whole body (``GLOBAL_ROUNDS``
-    verifications are kept for it). At most ``max_rounds`` verifications in all.
+    stand pose, the least attenuation of the tail that completes (:func:`_least_amount`): the legs
+    from the spot it falls at then; if that falls, from the first trouble spot, the legs, then the
+    whole body (``GLOBAL_ROUNDS`` verifications are kept for it). At most ``max_rounds``
+    verifications in all.
     """
     legs = _joint_mask(robot, LOWER_BODY_CHAINS)
     if not legs.any():
@@ -166,43 +168,56 @@ def _repair_globally(robot: Robot, state: _Progress, attempt: _Attempts, legs: n
     early = max(0.0, state.first_fall_s - 2.0 * lead_s)
     if late > early and attempt.rounds < max_rounds:
         weights = _tail_weights(state.current, late, fade_s)
-        full = make_safe(attenuate(robot, state.current, weights, legs))
-        full_result = attempt(full, {"stage": "global", "joints": "legs", "from_s": round(late, 3), "amount": 1.0})
-        if not full_result.fell:
-            state.current, state.result = _bisect_amount(robot, state.current, weights, legs, "legs", full,
-                                                         full_result, attempt, make_safe, max_rounds, late)
+        found = _least_amount(robot, state.current, weights, legs, "legs", attempt, make_safe, max_rounds, late)
+        if not found[1].fell:
+            state.current, state.result = found
             return
     base = state.current
     for joints, label in ((legs, "legs"), (np.ones(robot.dof, dtype=bool), "whole_body")):
         if attempt.rounds >= max_rounds:
             return
         weights = _tail_weights(base, early, fade_s)  # on the dance attenuated now: make_safe changes lengths
-        full = make_safe(attenuate(robot, base, weights, joints))
-        full_result = attempt(full, {"stage": "global", "joints": label, "from_s": round(early, 3), "amount": 1.0})
-        if full_result.fell:
-            if label == "legs":
-                base = full  # keep the legs still and go on with the arms
-            state.current, state.result = full, full_result
-            continue
-        state.current, state.result = _bisect_amount(robot, base, weights, joints, label, full, full_result,
-                                                     attempt, make_safe, max_rounds, early)
-        return
+        state.current, state.result = found = _least_amount(robot, base, weights, joints, label, attempt,
+                                                            make_safe, max_rounds, early)
+        if not found[1].fell:
+            return
+        if label == "legs":
+            base = found[0]  # the legs at the stand pose: keep them still and go on with the arms
 
 
-def _bisect_amount(robot: Robot, base: Trajectory, weights: np.ndarray, joints: np.ndarray, label: str,
-                   full: Trajectory, full_result: SimulationResult, attempt: _Attempts,
-                   make_safe: Callable[[Trajectory], Trajectory],
-                   max_rounds: int, start_s: float) -> tuple[Trajectory, SimulationResult]:
-    """Bisect the fraction of ``weights`` (T,) on ``base`` (T frames) that still completes, starting
-    from ``full`` (fraction 1, which completes), to within 0.13: the least-changed dance and its verdict."""
-    best, best_result, lo, hi = full, full_result, 0.0, 1.0
+LEAST_AMOUNT = 0.125
+"""The weakest attenuation the global stage tries, first: the bisection's resolution (1/8)."""
+
+
+def _least_amount(robot: Robot, base: Trajectory, weights: np.ndarray, joints: np.ndarray, label: str,
+                  attempt: _Attempts, make_safe: Callable[[Trajectory], Trajectory],
+                  max_rounds: int, start_s: float) -> tuple[Trajectory, SimulationResult]:
+    """The least fraction of ``weights`` (T,) on ``base`` (T frames) whose attenuation completes, and
+    its verdict: first :data:`LEAST_AMOUNT` (when it stands, nothing else is tried: a verification
+    that falls stops at the fall, one that stands plays every model to the end), then the full
+    attenuation, then a bisection between the two to within 0.13. Where nothing completes: the full
+    attenuation (the last tried if the rounds ran out first) and its fall."""
+
+    def trial(amount: float) -> tuple[Trajectory, SimulationResult]:
+        candidate = make_safe(attenuate(robot, base, amount * weights, joints))
+        return candidate, attempt(candidate, {"stage": "global", "joints": label, "from_s": round(start_s, 3),
+                                              "amount": round(amount, 3)})
+
+    lo = 0.0
+    if max_rounds - attempt.rounds >= 2:  # room for the full attenuation after it
+        least = trial(LEAST_AMOUNT)
+        if not least[1].fell:
+            return least
+        lo = LEAST_AMOUNT
+    best = trial(1.0)
+    if best[1].fell:
+        return best
+    hi = 1.0
     while attempt.rounds < max_rounds and hi - lo > 0.13:
         mid = 0.5 * (lo + hi)
-        candidate = make_safe(attenuate(robot, base, mid * weights, joints))
-        outcome = attempt(candidate, {"stage": "global", "joints": label, "from_s": round(start_s, 3),
-                                      "amount": round(mid, 3)})
-        if outcome.fell:
+        candidate = trial(mid)
+        if candidate[1].fell:
             lo = mid
         else:
-            hi, best, best_result = mid, candidate, outcome
-    return best, best_result
+            hi, best = mid, candidate
+    return best

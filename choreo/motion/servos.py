@@ -286,6 +286,7 @@ class EnsembleResult:
     nominal model first)."""
 
     members: tuple[MemberResult, ...]
+    partial: bool = False  # the members after a lead's fall were played only until it (ServoEnsemble.play)
 
     @property
     def passed(self) -> bool:
@@ -325,13 +326,28 @@ class ServoEnsemble:
         return trajs, [m for m in self.models for _ in trajectories]
 
     def play(self, simulator: Simulator, trajectory: Trajectory,
-             progress: Any = None) -> EnsembleResult:
+             progress: Any = None, lead: int | None = None) -> EnsembleResult:
         """Play ``trajectory`` (its columns in any order) on every member; ``progress`` as
-        :meth:`Simulator.play_many`'s."""
+        :meth:`Simulator.play_many`'s.
+
+        ``lead``: the index of a member to play first, alone (the one a close dance fell on last,
+        in a repair). If the robot falls on it, the others are played only until that fall
+        (``until_s``): the earliest fall is found as in a full play, at the cost of the time up to
+        it, and the result is ``partial`` (the others' results end there; a divergence after the
+        lead's fall is not seen). If it stands, the others are played in full."""
         self.robot.check_joint_names(trajectory.joint_names)
         trajs, models = self.plays([trajectory])
-        results = simulator.play_many(trajs, progress=progress, models=models)
-        return EnsembleResult(tuple(MemberResult(v, r) for v, r in zip(self.variants, results)))
+        if lead is None or len(trajs) < 2:
+            results = simulator.play_many(trajs, progress=progress, models=models)
+            return EnsembleResult(tuple(MemberResult(v, r) for v, r in zip(self.variants, results)))
+        first = simulator.play_many([trajs[lead]], models=[models[lead]])[0]
+        rest = [i for i in range(len(trajs)) if i != lead]
+        until = None if not first.fell else first.fall_time_s + simulator.control_period
+        others = simulator.play_many([trajs[i] for i in rest], progress=progress,
+                                     models=[models[i] for i in rest], until_s=until)
+        results = dict(zip(rest, others)) | {lead: first}
+        return EnsembleResult(tuple(MemberResult(v, results[i]) for i, v in enumerate(self.variants)),
+                              partial=first.fell)
 
 
 def play_on_ensemble(robot: Robot, trajectory: Trajectory, variants: tuple[ServoVariant, ...] | list[ServoVariant],

@@ -282,7 +282,7 @@ class Simulator:
     def play_many(self, trajectories: list[Trajectory], stop_at_fall: bool = True,
                   progress: SimulationProgress | None = None,
                   models: Sequence[mujoco.MjModel | None] | None = None,
-                  stop_batch_at_fall: bool = False) -> list[SimulationResult]:
+                  stop_batch_at_fall: bool = False, until_s: float | None = None) -> list[SimulationResult]:
         """Play several dances of possibly different lengths together.
 
         ``progress(done_s, total_s)`` is called after each chunk with the simulated time of the
@@ -292,14 +292,16 @@ class Simulator:
         several servo models at once. ``stop_batch_at_fall``: the whole batch stops after the chunk
         (:data:`CHUNK_S`) in which a dance first falls or diverges, for a test that only asks whether
         every dance stands (:meth:`all_stand`); the earliest fall is among the results, and a dance
-        cut short shows it in its ``simulated_s`` (below its duration, no fall).
+        cut short shows it in its ``simulated_s`` (below its duration, no fall). ``until_s``: no dance
+        is played past this time (s; rounded up to a control period): a fall before it is found as in
+        a full play, a dance that stands until then is cut short in the same way.
         """
         ordered = [t.reorder(self.robot.joint_names) for t in trajectories]
         if models is not None and len(models) != len(ordered):
             raise ValueError(f"{len(models)} models for {len(ordered)} dances")
         scenes = [self.model if m is None else _same_layout(self.robot.mj_model, m)
                   for m in (models if models is not None else [None] * len(ordered))]
-        outcomes = self._run(ordered, stop_at_fall, progress, scenes, stop_batch_at_fall)
+        outcomes = self._run(ordered, stop_at_fall, progress, scenes, stop_batch_at_fall, until_s)
         return [self._result(traj, out) for traj, out in zip(ordered, outcomes)]
 
     def all_stand(self, trajectories: list[Trajectory],
@@ -356,9 +358,11 @@ class Simulator:
         return out.fall_step is not None and out.fall_step * self.timestep <= traj.duration_s
 
     def _run(self, trajs: list[Trajectory], stop_at_fall: bool, progress: SimulationProgress | None,
-             scenes: list[mujoco.MjModel], stop_batch: bool = False) -> list[_Outcome]:
+             scenes: list[mujoco.MjModel], stop_batch: bool = False, until_s: float | None = None) -> list[_Outcome]:
         m = self.model
         total_ticks = [max(1, math.ceil(t.duration_s / self.control_period - 1e-9)) for t in trajs]
+        cap = math.inf if until_s is None else max(1, math.ceil(until_s / self.control_period - 1e-9))
+        last_ticks = [min(total, cap) for total in total_ticks]  # where each rollout stops at the latest
         states, outcomes = self._start(trajs)
         chunk_ticks = max(1, round(CHUNK_S / self.control_period))
         active = [i for i, out in enumerate(outcomes) if out.fall_step is None]
@@ -369,7 +373,7 @@ class Simulator:
             steps = chunk_ticks * self.substeps
             ctrl = np.zeros((len(active), steps, m.nu))
             for row, i in enumerate(active):
-                ticks = min(chunk_ticks, total_ticks[i] - tick)
+                ticks = min(chunk_ticks, last_ticks[i] - tick)
                 c = self._controls(trajs[i], tick, chunk_ticks)
                 if ticks < chunk_ticks:
                     c[ticks:] = c[max(0, ticks - 1)]
@@ -377,14 +381,14 @@ class Simulator:
             state, sensor = self._rollout([scenes[i] for i in active], states[active], ctrl)
             next_active = []
             for row, i in enumerate(active):
-                ticks = min(chunk_ticks, total_ticks[i] - tick)
+                ticks = min(chunk_ticks, last_ticks[i] - tick)
                 nvalid = ticks * self.substeps
                 self._judge(outcomes[i], trajs[i], states[i], state[row, :nvalid], sensor[row, :nvalid],
                             ctrl[row, :nvalid], tick, stop_at_fall, more=tick + ticks < total_ticks[i],
                             scene=scenes[i])
                 outcomes[i].done_ticks = tick + ticks
                 states[i] = state[row, nvalid - 1]
-                if tick + ticks < total_ticks[i] and outcomes[i].unstable_step is None \
+                if tick + ticks < last_ticks[i] and outcomes[i].unstable_step is None \
                         and not (stop_at_fall and outcomes[i].fall_step is not None):
                     next_active.append(i)
             if stop_batch and any(self._fell_within(trajs[i], outcomes[i]) for i in active):
