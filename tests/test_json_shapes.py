@@ -278,7 +278,8 @@ def test_train_summary(capsys):
                EpochRecord("adversarial", 3, 0.06, 4.0, bce=0.7, completion_ratio=0.8, min_completion_ratio=0.6,
                            completion=[1.0, 0.6], d_auc=float("nan")).to_dict(),
                EpochRecord("adversarial", 4, 0.065, 6.0, bce=0.6, completion_ratio=1.0, min_completion_ratio=1.0,
-                           completion=[1.0, 1.0], stable=True, stable_epochs=1, d_auc=0.9).to_dict()]
+                           completion=[1.0, 1.0], stable=True, stable_epochs=1, d_auc=0.9, gate_legs=0.3,
+                           motion_all=0.45, motion_legs=0.2, motion_rest=0.7, upper_share=0.5).to_dict()]
     bins = 20
     histogram = [[30] * bins, [0] * (bins - 5) + [4] * 5]
     progress = Progress(history=history, pretrain_done=2, adversarial_done=2, stable_epochs=1, best_epoch=4,
@@ -288,6 +289,13 @@ def test_train_summary(capsys):
     doc = _printed(train_json("nao", Path("ck"), summary), capsys)
     check("train", doc)
     assert doc["dancehat_epoch"] == 4 and doc["fall_prediction"]["epochs"] == 2
+    assert doc["dancehat_motion_ratio"] == 0.45  # below 0.6: the note says what was measured
+    assert doc["motion_note"] == ("motion ratio 0.45 of the dancer's, below the target 0.6: legs 0.20 (G's leg "
+                                  "gate 0.30, from 0.50: the widest start that stood), the rest 0.70 (the reaction "
+                                  "limit kept a factor of 0.50 of it on average, where the planted feet cannot give "
+                                  "the floor reaction it asks for)")
+    history[-1]["motion_all"] = 0.6
+    assert training_summary(progress, "nao", ["a", "b"], TrainConfig())["motion_note"] == ""  # the target met
     before = training_summary(Progress(), "nao", [], TrainConfig())  # nothing trained yet: nulls
     check("train", _printed(train_json("nao", Path("ck"), before), capsys))
 

@@ -731,6 +731,12 @@ def test_metrics():
     assert metrics.beat_alignment_score(dance, beats + 0.2) < 0.1
     assert np.isnan(metrics.beat_alignment_score(dance, np.array([20.0])))
     assert metrics.motion_ratio(0.5 * dance, dance) == pytest.approx(0.5)
+    legs = np.array([True, False])
+    damped = dance * np.array([0.25, 1.0])  # the "legs" at a quarter, the rest as the human moves
+    parts = metrics.motion_parts([damped, dance[:500]], [dance, dance], legs)  # the second cut to 500 frames
+    assert parts["legs"] == pytest.approx((0.25 + 1.0) / 2) and parts["rest"] == pytest.approx(1.0)
+    assert parts["all"] == pytest.approx((metrics.motion_ratio(damped, dance) + 1.0) / 2)
+    assert np.isnan(metrics.motion_parts([dance], [dance], np.array([True, True]))["rest"])
     assert metrics.mse(dance, dance + 0.1) == pytest.approx(0.01)
     assert metrics.completion_ratio(None, 10.0) == 1.0 and metrics.completion_ratio(2.5, 10.0) == 0.25
 

@@ -14,12 +14,14 @@ from conftest import DATA
 
 from choreo.body.support import leg_mask
 from choreo.model.checkpoint import load_model
+from choreo.model.generate import dance_angles
 from choreo.motion.simulation import Simulator
 from choreo.motion.trajectory import Trajectory
 from choreo.robot import Robot
 from choreo.training import start
 from choreo.training.config import TrainConfig
 from choreo.training.data import TrainingDance
+from choreo.training.metrics import motion_parts
 from choreo.training.networks import build_generator
 from choreo.training.trainer import Trainer
 
@@ -164,6 +166,15 @@ def test_a_new_robot_whose_arms_topple_it_trains_to_stable_epochs(heavy, tmp_pat
     assert first["phase"] == "adversarial" and first["stable"]  # the start is on the stable side
     assert summary["dancehat_stable"] and summary["stable_epochs"] >= 1
     assert summary["verdict"].startswith("stable") and summary["stop_reason"] == ""
+    kept = load_model(tmp_path / "run" / "model.pt", heavy)  # its dances' motion, as the summary says
+    made = [dance_angles(kept.generator("dancehat"), d.features, kept.stages, heavy) for d in dances]
+    parts = motion_parts(made, [d.angles for d in dances], leg_mask(heavy))
+    best = next(h for h in trainer.progress.history if h["epoch"] == summary["dancehat_epoch"])
+    assert summary["dancehat_motion_ratio"] == pytest.approx(parts["all"], abs=1e-4)
+    assert best["motion_legs"] == pytest.approx(parts["legs"], abs=1e-4)
+    assert best["motion_rest"] == pytest.approx(parts["rest"], abs=1e-4)
+    assert 0.0 < best["upper_share"] <= 1.0
+    assert (summary["motion_note"] == "") == (parts["all"] >= 0.6)
 
 
 def test_the_time_limit_shortens_pretraining_stops_between_epochs_and_a_resume_continues(heavy, tmp_path):

@@ -158,9 +158,11 @@ def train_command(
         f"done: {summary['pretrain_epochs']} pre-training + {summary['adversarial_epochs']} adversarial epochs in "
         f"{summary['elapsed_s']:.0f} s; {summary['stable_epochs']} stable epochs; DanceHAT model from epoch "
         f"{summary['dancehat_epoch']} (MSE {_fmt(summary['dancehat_mse'], '.4f')}, "
-        f"completion {_percent(summary['dancehat_completion_ratio'])}{verdict})"
+        f"completion {_percent(summary['dancehat_completion_ratio'])}, motion ratio "
+        f"{_fmt(summary['dancehat_motion_ratio'], '.2f')}{verdict})"
     )
-    for line in (summary["stop_reason"], summary["verdict"], _fall_prediction_line(summary["fall_prediction"])):
+    for line in (summary["stop_reason"], summary["verdict"], summary["motion_note"],
+                 _fall_prediction_line(summary["fall_prediction"])):
         if line:
             console.print(f"  {line}")
     console.print("  ".join(f"{k}: {v}" for k, v in files.items()))

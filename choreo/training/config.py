@@ -137,6 +137,17 @@ class TrainConfig:
         share = self.pretrain_lr_end + (1.0 - self.pretrain_lr_end) * 0.5 * (1.0 + math.cos(math.pi * progress))
         return self.pretrain_lr * share
 
+    def pretraining_for_time(self, done: int, history: list[dict[str, Any]], elapsed_s: float) -> int:
+        """The pre-training's length (epochs) once ``done`` epochs are in ``history`` (their
+        ``elapsed_s``) and ``elapsed_s`` spent: after 10, ``pretrain_time_share`` of ``time_limit_s`` at
+        the pace measured (the rest is for the adversarial phase; the cosine decay of its rate follows
+        the new length), never longer than configured; otherwise ``pretrain_epochs`` as it is."""
+        if self.time_limit_s <= 0 or done != 10 or done >= self.pretrain_epochs:
+            return self.pretrain_epochs
+        pace = (history[-1]["elapsed_s"] - history[-done]["elapsed_s"]) / (done - 1)  # s an epoch
+        fits = done + int((self.pretrain_time_share * self.time_limit_s - elapsed_s) / max(pace, 1e-9))
+        return max(done + 1, fits) if fits < self.pretrain_epochs else self.pretrain_epochs
+
     @property
     def ramp_frames(self) -> int:
         return int(round(self.ramp_s * FPS))

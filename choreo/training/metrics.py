@@ -11,7 +11,8 @@ All functions are pure, on arrays: ``angles`` (T, J) in rad at ``fps`` frames/s.
   nearest kinematic beat and ``sigma`` = :data:`BEAT_SIGMA_S`. Bailando's frame counts (smoothing 5
   frames, sigma 3 frames at 60 fps) are converted to seconds so the score does not depend on fps.
 - :func:`motion_ratio`: mean absolute joint speed of the robot dance over that of the human dance
-  (1.0: as much motion as the human; below 1: damped).
+  (1.0: as much motion as the human; below 1: damped); :func:`motion_parts` splits it into the
+  legs and the rest.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from choreo.motion.trajectory import FPS
 
 BEAT_SIGMA_S = 3 / 60
 BEAT_SMOOTH_SIGMA_S = 5 / 60
+MOTION_RATIO_TARGET = 0.6
+"""The least motion ratio a robot's dances should keep of the dancer's (docs/add-robot.md's targets)."""
 
 
 def _check_pair(robot_angles: np.ndarray, human_angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -91,3 +94,17 @@ def motion_ratio(robot_angles: np.ndarray, human_angles: np.ndarray, fps: float 
     if human <= 0:
         return float("nan")
     return float(mean_joint_speed(a, fps).mean() / human)
+
+
+def motion_parts(robot_dances: list[np.ndarray], human_dances: list[np.ndarray], legs: np.ndarray,
+                 fps: float = FPS) -> dict[str, float]:
+    """The mean over dances of :func:`motion_ratio` (each pair (T_i, J), cut to the shorter) over all
+    joints (``"all"``), the ``legs`` (J,) bool (``"legs"``) and the other joints (``"rest"``); NaN
+    for a part with no joints or a still human."""
+    legs = np.asarray(legs, dtype=bool)
+    parts: dict[str, list[float]] = {"all": [], "legs": [], "rest": []}
+    for robot, human in zip(robot_dances, human_dances):
+        n = min(len(robot), len(human))
+        for name, mask in (("all", np.ones_like(legs)), ("legs", legs), ("rest", ~legs)):
+            parts[name].append(motion_ratio(robot[:n, mask], human[:n, mask], fps) if mask.any() else float("nan"))
+    return {k: float(np.mean(v)) if v else float("nan") for k, v in parts.items()}

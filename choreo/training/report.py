@@ -17,6 +17,7 @@ import numpy as np
 
 from choreo.fileio import atomic_path, write_text_atomic
 from choreo.training import fall_prediction
+from choreo.training.metrics import MOTION_RATIO_TARGET
 
 if TYPE_CHECKING:
     from choreo.training.config import TrainConfig
@@ -52,6 +53,10 @@ class EpochRecord:
     rolled_back: bool = False
     step_scale: float | None = None
     stability_boost: float | None = None
+    motion_all: float | None = None  # the training dances' motion ratio (metrics.motion_parts): all joints,
+    motion_legs: float | None = None  # ... the legs
+    motion_rest: float | None = None  # ... the other joints
+    upper_share: float | None = None  # the reaction limit's mean factor on the motion outside the legs
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -74,11 +79,13 @@ def training_summary(progress: Progress, robot: str, dances: list[str], config: 
         "dancehat_mse": best["mse"] if best else None,
         "dancehat_completion_ratio": best["completion_ratio"] if best else None,
         "dancehat_stable": bool(best["stable"]) if best else False,
+        "dancehat_motion_ratio": best.get("motion_all") if best else None,
         "first_stable_epoch": first_stable["epoch"] if first_stable else None,
         "first_stable_elapsed_s": first_stable["elapsed_s"] if first_stable else None,
         "elapsed_s": round(progress.elapsed_s, 3),
         "body_share": progress.body_share, "leg_margin": progress.leg_margin, "start_note": progress.start_note,
         "limit_reaction": progress.limit_reaction, "stop_reason": progress.stop_reason, "verdict": verdict(progress, best),
+        "motion_note": motion_note(best, progress.leg_gate_start),
         "fall_prediction": fall_prediction_summary(progress.d_histograms),
         "config": config.to_dict(),
     }
@@ -97,6 +104,25 @@ def verdict(progress: Progress, best: dict[str, Any] | None) -> str:
             f"{len(best.get('completion', []))} dances still fall (mean completion "
             f"{100 * best['completion_ratio']:.1f} %, the lowest {100 * best['min_completion_ratio']:.1f} %)")
     return line + (f"; the start search: {progress.start_note}" if progress.start_note else "")
+
+
+def motion_note(best: dict[str, Any] | None, leg_gate_start: float | None) -> str:
+    """Where the kept model's dances keep less motion than :data:`~choreo.training.metrics.MOTION_RATIO_TARGET`
+    of the dancer's, what was measured on them: the legs' and the rest's ratios, G's leg gate and
+    the reaction limit's factor ('' where the target is met or nothing was measured)."""
+    ratio = None if best is None else best.get("motion_all")
+    if ratio is None or not ratio < MOTION_RATIO_TARGET:
+        return ""
+    gate = best.get("gate_legs")
+    start = "" if leg_gate_start is None else f", from {leg_gate_start:.2f}: the widest start that stood"
+    legs = "legs -" if best.get("motion_legs") is None else f"legs {best['motion_legs']:.2f}"
+    legs += "" if gate is None or math.isnan(gate) else f" (G's leg gate {gate:.2f}{start})"
+    share = best.get("upper_share")
+    held = "" if share is None or share >= 1.0 else (f" (the reaction limit kept a factor of {share:.2f} of it on "
+                                                    "average, where the planted feet cannot give the floor "
+                                                    "reaction it asks for)")
+    return (f"motion ratio {ratio:.2f} of the dancer's, below the target {MOTION_RATIO_TARGET}: {legs}, "
+            f"the rest {'-' if best.get('motion_rest') is None else format(best['motion_rest'], '.2f')}{held}")
 
 
 def write_metrics_log(path: Path, history: list[dict[str, Any]]) -> None:

@@ -50,6 +50,7 @@ from choreo.training import fall_prediction, start, state
 from choreo.training.config import TrainConfig
 from choreo.training.data import TrainingDance
 from choreo.training.margin import Margin
+from choreo.training.metrics import motion_parts
 from choreo.training.losses import BetaRule, discriminator_loss, generator_loss, mean_similarity, stability_loss
 from choreo.training.networks import Optimizers, build_discriminator, build_generator, default_device, gate_parameters
 from choreo.training.replay import ReplayBuffer
@@ -70,6 +71,7 @@ class Rollouts:
     stable: bool  # every whole dance and song stood
     window_fall_rate: float  # share of G's windows that fell
     slots: np.ndarray  # (2N,) the replay buffer slots of the windows, then the variants
+    motion: dict[str, float]  # the training dances' motion ratio: all joints, legs, rest (metrics.motion_parts)
 
 
 @dataclass(frozen=True)
@@ -118,6 +120,7 @@ class Trainer:
         self.data = DanceTensors.build(dances, self.stand, cfg, self.device, self.G.smooth)
         self.progress = state.Progress(last_falls=[None] * (len(dances) + len(self.data.stability_features)))
         self._gate_means = (math.nan, math.nan)  # the gate's mean on the legs and elsewhere, last generated
+        self._upper_share: float | None = None  # the reaction limit's mean factor on the dances, last stabilized
         self._sim: Simulator | None = None
         self.margin = Margin(robot, cfg.margin_servos, cfg.best_margin_servos, cfg.margin_share, cfg.seed,
                              cfg.best_noise_copies, cfg.best_noise_rad)
@@ -156,7 +159,10 @@ class Trainer:
         dances = [o.detach().cpu().numpy().astype(np.float64) for o in outs]
         if self.stabilizer is None:
             return [torch.zeros_like(o) for o in outs], dances
-        done = [self.stabilizer.apply(a) for a in dances]
+        pairs = [(self.stabilizer.apply(a), getattr(self.stabilizer, "last_share", None)) for a in dances]
+        done, shares = [d for d, _ in pairs], [x for _, x in pairs]  # x: the reaction limit's factor (T,)
+        self._upper_share = None if any(x is None for x in shares) else \
+            round(float(np.mean([x.mean() for x in shares])), 4)
         return [torch.from_numpy(d - a).to(o.device, o.dtype) for d, a, o in zip(done, dances, outs)], done
 
     # --- the loop ------------------------------------------------------------------------------
@@ -200,7 +206,9 @@ class Trainer:
                 record.setdefault("timing", {})["save"] = round(time.perf_counter() - t_save, 4)
                 if callback is not None:
                     callback(record)
-                self._fit_pretraining_to_time()
+                progress = self.progress  # after 10 pre-training epochs, the pre-training fits its time share
+                self.config.pretrain_epochs = self.config.pretraining_for_time(progress.pretrain_done, progress.history,
+                                                                               progress.elapsed_s)
             if self.progress.stop_reason and self.progress.history:
                 self.save()  # the model's summary says why it stopped
         finally:
@@ -216,19 +224,6 @@ class Trainer:
         self.progress.stop_reason = (f"time limit: {self.progress.elapsed_s / 60:.1f} min of {limit / 60:.0f}, "
                                      f"{self.progress.adversarial_done} of {self.config.epochs} adversarial epochs")
         return True
-
-    def _fit_pretraining_to_time(self) -> None:
-        """After 10 pre-training epochs, shorten the pre-training to ``pretrain_time_share`` of
-        ``time_limit_s`` at the pace measured (the rest is for the adversarial phase); the cosine decay
-        of its rate follows the new length. Saved in the config, so a resume keeps it."""
-        cfg, done = self.config, self.progress.pretrain_done
-        if cfg.time_limit_s <= 0 or done != 10 or not self.pretraining:
-            return
-        history = self.progress.history
-        pace = (history[-1]["elapsed_s"] - history[-done]["elapsed_s"]) / (done - 1)  # s an epoch
-        fits = done + int((cfg.pretrain_time_share * cfg.time_limit_s - self.progress.elapsed_s) / max(pace, 1e-9))
-        if fits < cfg.pretrain_epochs:
-            cfg.pretrain_epochs = max(done + 1, fits)
 
     def generate_all(self) -> list[torch.Tensor]:
         """G's dance (T_i, J) for every training dance, differentiable."""
@@ -378,7 +373,8 @@ class Trainer:
         return Rollouts(completion=[r.completion_ratio for r in full_res[:dances]],
                         song_completion=[r.completion_ratio for r in full_res[dances:]],
                         stable=all(not r.fell for r in full_res + list(margin)),
-                        window_fall_rate=float(np.mean(falls[:len(batch.angles)] < frames)), slots=slots)
+                        window_fall_rate=float(np.mean(falls[:len(batch.angles)] < frames)), slots=slots,
+                        motion=motion_parts(batch.full[:dances], [d.angles for d in self.dances], self.legs))
 
     def _generator_loss(self, outs: list[torch.Tensor], batch: WindowBatch) -> GeneratorLoss:
         """Eq. 9: L_sim on the whole dances ``outs``, the stability term through D on the windows."""
@@ -440,7 +436,8 @@ class Trainer:
             completion=[round(c, 5) for c in completion], timing=timing,
             stability_song_completion=float(np.mean(songs)) if songs else None,
             rolled_back=rolled_back, step_scale=round(progress.step_scale, 4),
-            stability_boost=round(progress.stability_boost, 4),
+            stability_boost=round(progress.stability_boost, 4), upper_share=self._upper_share,
+            **{f"motion_{k}": None if math.isnan(v) else round(v, 4) for k, v in rollouts.motion.items()},
         ).to_dict()
 
     def _track_stability(self, stable: bool) -> bool:
