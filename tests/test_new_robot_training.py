@@ -10,6 +10,7 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
 from conftest import DATA
 
 from choreo.body.support import leg_mask
@@ -212,6 +213,8 @@ def test_an_epoch_is_stable_only_if_the_whole_dances_also_stand_on_the_margin_se
     assert not trainer.margin.stands_for_best(trainer.simulator, [toppling])
     trainer._keep_best(rollouts, 0.1, [toppling])
     assert trainer.progress.best_key[0] == 0.5  # ranked below any stable epoch that passed
+    with torch.no_grad():  # the next epoch's G (the margin's verdicts are kept by the G state)
+        next(trainer.G.parameters()).add_(1e-6)
     trainer._keep_best(rollouts, 0.2, trajs[:len(batch.full)])
     assert trainer.progress.best_key == (0.0, -1.0, 0.2)  # the robust one wins, though its MSE is higher
     # ... and their copies with 1e-4 rad of angle noise on the nominal servos
@@ -222,6 +225,29 @@ def test_an_epoch_is_stable_only_if_the_whole_dances_also_stand_on_the_margin_se
     np.testing.assert_array_equal(trainer.margin.noisy(trajs[:1])[0].angles, noisy[0].angles)  # the same draws
     trainer.margin.best_count = 0
     assert not trainer.margin.stands_for_best(trainer.simulator, [toppling])  # the noisy copies alone judge it
+
+
+def test_a_g_state_checked_for_the_kept_model_is_not_simulated_again(heavy, tmp_path, monkeypatch):
+    """The kept model's margin check remembers its verdict by the digest of the G state that made
+    the dances (a rollback returns G to a state checked before): the same state, no simulation; a
+    changed state, a new check."""
+    from choreo.model.checkpoint import state_digest
+
+    dance = _swinging_dance(heavy, seed=5)
+    trainer = Trainer(heavy, [dance], tmp_path / "run", config=_config(pretrain_epochs=1, epochs=0))
+    checks = []
+    real = trainer.simulator.all_stand
+    monkeypatch.setattr(trainer.simulator, "all_stand", lambda *a, **k: checks.append(1) or real(*a, **k))
+    toppling = Trajectory.from_fps(heavy.joint_names, np.where(leg_mask(heavy), heavy.stand_pose, dance.angles))
+    state = trainer.G.state_dict()
+    digest = state_digest(state)
+    assert digest == state_digest({k: v.clone() for k, v in state.items()})
+    assert not trainer.margin.stands_for_best(trainer.simulator, [toppling], digest) and len(checks) == 1
+    assert not trainer.margin.stands_for_best(trainer.simulator, [toppling], digest) and len(checks) == 1
+    changed = {k: v + 1e-7 if v.is_floating_point() else v for k, v in state.items()}
+    assert state_digest(changed) != digest
+    trainer.margin.stands_for_best(trainer.simulator, [toppling], state_digest(changed))
+    assert len(checks) == 2
 
 
 def test_paper_mode_learns_to_stand_where_g_only_falls(tmp_path):

@@ -77,6 +77,18 @@ def load_torch(path: Path, what: str) -> dict[str, Any]:
     return data
 
 
+def state_digest(state: dict[str, torch.Tensor]) -> str:
+    """The sha256 of a state dict's names, dtypes, shapes and values: equal exactly where the states are."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in sorted(state):
+        value = state[name].detach().cpu().contiguous()
+        h.update(f"{name}|{value.dtype}|{tuple(value.shape)}|".encode())
+        h.update(value.numpy().tobytes())
+    return h.hexdigest()
+
+
 def state_to_cpu(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu().clone() for k, v in state.items()}
 

@@ -32,6 +32,7 @@ class Margin:
         self.noise_copies, self.noise_rad = noise_copies, noise_rad
         self._epoch: ServoEnsemble | None = None
         self._best: ServoEnsemble | None = None
+        self._verdicts: dict[str, bool] = {}  # stands_for_best's verdict by the digest of the G state checked
 
     def _ensemble(self, count: int, seed: int) -> ServoEnsemble:
         return ServoEnsemble(self.robot, margin_variants(self.robot, count, self.share, seed=seed))
@@ -57,9 +58,20 @@ class Margin:
                 out.append(replace(dance, angles=angles))
         return out
 
-    def stands_for_best(self, simulator: Simulator, dances: list[Trajectory]) -> bool:
+    def stands_for_best(self, simulator: Simulator, dances: list[Trajectory], state: str | None = None) -> bool:
         """Whether ``dances`` stand on every one of the ``best_count`` variants kept for a new best
-        model, and their noisy copies (:meth:`noisy`) on the nominal servos."""
+        model, and their noisy copies (:meth:`noisy`) on the nominal servos. ``state``: the digest of
+        the G state that made ``dances`` (:func:`choreo.model.checkpoint.state_digest`; its dances are
+        the same bits each time): a state checked before gets its verdict again without a simulation
+        (a rollback returns G to a state checked at its stable epoch)."""
+        if state is not None and state in self._verdicts:
+            return self._verdicts[state]
+        verdict = self._stands_for_best(simulator, dances)
+        if state is not None:
+            self._verdicts[state] = verdict
+        return verdict
+
+    def _stands_for_best(self, simulator: Simulator, dances: list[Trajectory]) -> bool:
         trajs, models = [], []
         if self.best_count > 0:
             if self._best is None:

@@ -397,7 +397,7 @@ class Trainer:
         progress = self.progress
         key = (0.0 if rollouts.stable else 1.0, -float(np.mean(rollouts.completion)), mse)
         if key[0] == 0.0 and (progress.best_key is None or key < progress.best_key) \
-                and not self.margin.stands_for_best(self.simulator, dances):
+                and not self.margin.stands_for_best(self.simulator, dances, ckpt.state_digest(self.G.state_dict())):
             key = (0.5, *key[1:])
         if progress.best_key is None or key < progress.best_key:
             progress.best_key = key
