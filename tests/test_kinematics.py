@@ -50,8 +50,8 @@ def test_com_is_mujocos_subtree_com_wherever_a_foot_places_the_robot(robot):
     com, _ = kin.centroidal(angles, 100.0, [_placed_by_left_foot(kin, data)])[0]
     np.testing.assert_allclose(com, np.stack([d.subtree_com[0] for d in data]), atol=1e-12)
     swept = kin.sweep(angles, com=True)  # the model's own frame: the root fixed at qpos0
-    for a, c in zip(angles, swept.com):
-        np.testing.assert_array_equal(kin.update(a, com=True).subtree_com[0], c)
+    for a, c in zip(angles, swept.com):  # MuJoCo's pose by pose, to rounding (the sweep runs in NumPy)
+        np.testing.assert_allclose(kin.update(a, com=True).subtree_com[0], c, rtol=0, atol=1e-12)
 
 
 def test_angular_momentum_is_mujocos(robot):

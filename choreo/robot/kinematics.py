@@ -35,6 +35,7 @@ import mujoco
 import numpy as np
 
 from choreo.errors import RobotConfigError
+from choreo.robot.hinge_tree import HingeTree
 from choreo.robot.model import Robot
 
 #: per frame: the body id that places the robot (a standing foot), its world rotation and position
@@ -100,6 +101,7 @@ class Kinematics:
         self.mass = self.model.body_mass[1:].copy()
         self.inertia = self.model.body_inertia[1:].copy()
         self.reference = robot.stand_pose if reference is None else np.asarray(reference, dtype=np.float64).copy()
+        self._tree = HingeTree(self.model) if HingeTree.supports(self.model) else None  # sweep's fast path
 
     # --- posing ----------------------------------------------------------------------------------
     def update(self, angles: np.ndarray, com: bool = False) -> mujoco.MjData:
@@ -123,6 +125,8 @@ class Kinematics:
         T, B, nv = len(angles), m.nbody - 1, m.nv
         ids = [int(b) for b in bodies]
         ctrl = self.robot.ctrl_from_angles(angles)
+        if self._tree is not None and T > 0:
+            return self._sweep_tree(ctrl, ids, com, jacobians, com_jacobian, all_bodies)
         positions, rotations = np.empty((len(ids), T, 3)), np.empty((len(ids), T, 9))
         centre = np.empty((T, 3)) if com else None
         linear = np.zeros((len(ids), T, 3, nv)) if jacobians else None
@@ -153,6 +157,28 @@ class Kinematics:
                 mujoco.mj_jacSubtreeCom(m, d, com_jac[t], 0)
         return Sweep(positions, rotations.reshape(len(ids), T, 3, 3), centre, linear, angular, com_jac, body_com,
                      None if body_rotation is None else body_rotation.reshape(T, B, 3, 3))
+
+    def _sweep_tree(self, ctrl: np.ndarray, ids: list[int], com: bool, jacobians: bool, com_jacobian: bool,
+                    all_bodies: bool) -> Sweep:
+        """What :meth:`sweep` records, from :class:`~choreo.robot.hinge_tree.HingeTree` (all frames at once)."""
+        qpos = np.tile(self.model.qpos0, (len(ctrl), 1))
+        qpos[:, self.robot.qpos_index] = ctrl
+        posed = self._tree.pose(qpos)
+
+        def frames_first(a: np.ndarray) -> np.ndarray:  # (..., T) -> (T, ...)
+            return np.ascontiguousarray(np.moveaxis(a, -1, 0))
+
+        positions = np.stack([frames_first(posed.xpos[b]) for b in ids]) if ids else np.empty((0, len(ctrl), 3))
+        rotations = np.stack([frames_first(posed.xmat[b]) for b in ids]) if ids else np.empty((0, len(ctrl), 3, 3))
+        linear = angular = None
+        if jacobians:
+            pairs = [posed.body_jacobian(b) for b in ids]
+            linear = np.stack([frames_first(p) for p, _ in pairs]) if ids else np.zeros((0, len(ctrl), 3, self.model.nv))
+            angular = np.stack([frames_first(r) for _, r in pairs]) if ids else np.zeros_like(linear)
+        return Sweep(positions, rotations, frames_first(posed.com()) if com else None, linear, angular,
+                     frames_first(posed.com_jacobian()) if com_jacobian else None,
+                     frames_first(posed.xipos[1:]) if all_bodies else None,
+                     frames_first(posed.ximat()[1:]) if all_bodies else None)
 
     @cached_property
     def dof_from_angles(self) -> np.ndarray:
