@@ -7,7 +7,9 @@ forward kinematics (like mink's ``Configuration.update``).
   with ``com`` also ``mj_comPos``: the CoM and what the Jacobians need);
 - :meth:`Kinematics.sweep`: many poses (T, J) in one pass: body frames, the CoM, every body's
   centre of mass and inertial frame, and MuJoCo's analytic Jacobians (``mj_jacBody``,
-  ``mj_jacSubtreeCom``), which :meth:`Kinematics.to_angles` turns into Jacobians in the joint angles;
+  ``mj_jacSubtreeCom``), which :meth:`Kinematics.to_angles` turns into Jacobians in the joint angles
+  (all frames at once in NumPy, :mod:`choreo.robot.hinge_tree`, where the joints are hinges; else
+  MuJoCo frame by frame);
 - :meth:`Kinematics.relative_feet`: the right foot's pose and the CoM in the left foot's frame (the
   double support of :mod:`choreo.body.support`);
 - :meth:`Kinematics.placed_bodies` and :meth:`Kinematics.centroidal`: the bodies, the CoM and the
@@ -271,11 +273,13 @@ class Kinematics:
             return com, np.zeros_like(com)
         velocity = np.gradient(positions, dt, axis=0)
         com_velocity = np.gradient(com, dt, axis=0)
-        transposed = rotations.swapaxes(-1, -2)
-        spin = np.gradient(rotations, dt, axis=0) @ transposed  # R' R^T, skew
-        omega = 0.5 * np.stack([spin[..., 2, 1] - spin[..., 1, 2], spin[..., 0, 2] - spin[..., 2, 0],
-                                spin[..., 1, 0] - spin[..., 0, 1]], axis=-1)
-        body_omega = (transposed @ omega[..., None])[..., 0]  # R^T w, the body frame, where inertia is diagonal
-        own = (rotations @ (self.inertia * body_omega)[..., None])[..., 0].sum(1)  # R I R^T w, summed
+        rate = np.gradient(rotations, dt, axis=0)
+
+        def spin(i: int, j: int) -> np.ndarray:  # (R' R^T)[i, j], R' R^T skew: its rows i and j alone
+            return np.einsum("tbk,tbk->tb", rate[..., i, :], rotations[..., j, :])
+
+        omega = 0.5 * np.stack([spin(2, 1) - spin(1, 2), spin(0, 2) - spin(2, 0), spin(1, 0) - spin(0, 1)], axis=-1)
+        body_omega = np.einsum("tbji,tbj->tbi", rotations, omega)  # R^T w, the body frame, where inertia is diagonal
+        own = np.einsum("tbij,tbj->ti", rotations, self.inertia * body_omega)  # R I R^T w, summed over the bodies
         orbital = (weights * np.cross(positions - com[:, None], velocity - com_velocity[:, None])).sum(1)
         return com, orbital + own
