@@ -291,7 +291,7 @@ def test_train_summary(capsys):
     assert doc["dancehat_epoch"] == 4 and doc["fall_prediction"]["epochs"] == 2
     assert doc["dancehat_motion_ratio"] == 0.45  # below 0.6: the note says what was measured
     assert doc["motion_note"] == ("motion ratio 0.45 of the dancer's, below the target 0.6: legs 0.20 (G's leg "
-                                  "gate 0.30, from 0.50: the widest start that stood), the rest 0.70 (the reaction "
+                                  "gate 0.30; it started at 0.50, where wider starts fell), the rest 0.70 (the reaction "
                                   "limit kept a factor of 0.50 of it on average, where the planted feet cannot give "
                                   "the floor reaction it asks for)")
     history[-1]["motion_all"] = 0.6

@@ -114,7 +114,7 @@ def motion_note(best: dict[str, Any] | None, leg_gate_start: float | None) -> st
     if ratio is None or not ratio < MOTION_RATIO_TARGET:
         return ""
     gate = best.get("gate_legs")
-    start = "" if leg_gate_start is None else f", from {leg_gate_start:.2f}: the widest start that stood"
+    start = "" if leg_gate_start is None else f"; it started at {leg_gate_start:.2f}, where wider starts fell"
     legs = "legs -" if best.get("motion_legs") is None else f"legs {best['motion_legs']:.2f}"
     legs += "" if gate is None or math.isnan(gate) else f" (G's leg gate {gate:.2f}{start})"
     share = best.get("upper_share")
