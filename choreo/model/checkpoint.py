@@ -22,6 +22,7 @@ Both are written atomically (a temporary file renamed into place) and read with
 
 from __future__ import annotations
 
+import hashlib
 import io
 import pickle
 import zipfile
@@ -79,8 +80,6 @@ def load_torch(path: Path, what: str) -> dict[str, Any]:
 
 def state_digest(state: dict[str, torch.Tensor]) -> str:
     """The sha256 of a state dict's names, dtypes, shapes and values: equal exactly where the states are."""
-    import hashlib
-
     h = hashlib.sha256()
     for name in sorted(state):
         value = state[name].detach().cpu().contiguous()
