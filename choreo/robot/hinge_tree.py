@@ -66,12 +66,11 @@ class HingeTree:
         self.ipos = m.body_ipos.copy()
         self.irot = np.stack([_matrix(q) for q in m.body_iquat])
         self.mass = m.body_mass.copy()
-        self.joints = [list(range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])) if m.body_jntnum[b] > 0
-                       else [] for b in range(m.nbody)]
+        self.joints = [list(range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])) for b in range(m.nbody)]
         self.ancestors: list[list[int]] = [[]]
         for b in range(1, m.nbody):
             self.ancestors.append(self.ancestors[self.parent[b]] + self.joints[b])
-        # a hinge's turn about its axis: body_rot @ (I + sin K + (1 - cos) K^2), K the axis' skew matrix
+        # a hinge's turn by angle a about its unit axis: I + sin(a) K + (1 - cos(a)) K^2, K the axis' skew matrix
         self._turn = {}
         for j in range(m.njnt):
             if m.jnt_type[j] == _HINGE:
