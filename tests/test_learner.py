@@ -4,6 +4,7 @@ resuming, metrics, Table II, and the CLI's handling of bad input. Real torch, re
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -553,6 +554,28 @@ def test_stability_songs_are_simulated_but_not_imitated(nao, clip, tmp_path):
     assert record["stable"] == (song_stood and trainer.progress.last_falls[0] is None)
     with pytest.raises(ValueError, match="exclude"):
         Trainer(nao, [clip], tmp_path / "both", _tiny_config(stability_tempos=(1.1,), human_variant_share=0.5))
+
+
+def test_stability_music_is_other_music_danced_but_not_imitated(nao, clip, tmp_path):
+    """``stability_music``: a song with no dancer (the demo song), its first ``stability_music_s``,
+    is danced by G and simulated beside the training dance, and counts for the stable flag."""
+    from choreo.music.features import features_for_file
+
+    demo = Path(__file__).resolve().parents[1] / "examples" / "demo.ogg"
+    cfg = _tiny_config(pretrain_epochs=2, epochs=2, windows_per_epoch=8, base_fractions=(0.5,),
+                       stability_music=(str(demo),), stability_music_s=3.0, d_warmup_epochs=0)
+    trainer = Trainer(nao, [clip], tmp_path, cfg)
+    (song,) = trainer.data.stability_features
+    assert song.shape[1:] == (300, 18)
+    np.testing.assert_array_equal(song[0].cpu().numpy(), features_for_file(demo).values[:300])
+    for _ in range(2):
+        trainer.pretrain_epoch()
+    record = trainer.adversarial_epoch()
+    trainer.close()
+    assert len(trainer.progress.last_falls) == 2 and len(record["completion"]) == 1
+    assert record["stable"] == all(f is None for f in trainer.progress.last_falls)
+    with pytest.raises(ValueError, match="exclude"):
+        Trainer(nao, [clip], tmp_path / "both", _tiny_config(stability_music=(str(demo),), human_variant_share=0.5))
 
 
 def test_leg_targets_low_passed_by_gs_own_filter(nao, clip, tmp_path):

@@ -109,6 +109,10 @@ def train_command(
                                help="'all': G's gate and the model-based stages after it (the shipped models); "
                                     "'none': the paper's method alone, G and D (docs/training.md, *Paper mode*; "
                                     "a new training only)."),
+    stability_music: list[Path] | None = typer.Option(
+        None, "--stability-music", exists=True, dir_okay=False, readable=True,
+        help="An audio file G also dances in the adversarial phase, for D and the stable-epoch check only (no "
+             "dancer to imitate), its first 60 s; repeat for several (docs/training.md; a new training only)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
     force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
     seed: int = typer.Option(0, "--seed", help="Random seed (the same seed gives the same model)."),
@@ -138,7 +142,8 @@ def train_command(
     dances = load_many(list(data), bot)
     options = {"pretrain_epochs": pretrain_epochs, "channels": channels}
     make = TrainConfig.paper if stages == "none" else TrainConfig
-    config = make(seed=seed, leg_target_smoothing=smooth_leg_targets, step_feet=step_feet,
+    music = tuple(str(p.resolve()) for p in stability_music or ())
+    config = make(seed=seed, leg_target_smoothing=smooth_leg_targets, step_feet=step_feet, stability_music=music,
                   **{k: v for k, v in options.items() if v is not None})
     trainer = Trainer(bot, dances, folder, config=config, resume=resume, epochs=epochs, threads=threads,
                       time_limit_s=None if time_limit is None else 60.0 * time_limit)

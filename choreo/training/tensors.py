@@ -12,20 +12,25 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from choreo.music.features import change_tempo
+from choreo.motion.trajectory import FPS
+from choreo.music.features import change_tempo, features_for_file
 from choreo.training.config import TrainConfig
 from choreo.training.data import TrainingDance
 
 
 def stability_songs(dances: list[TrainingDance], config: TrainConfig) -> list[np.ndarray]:
     """Music features (T', F) of the *stability songs*: training dance i's music resampled to the
-    tempo factor ``stability_tempos[i % k]`` (:func:`choreo.music.features.change_tempo`). G dances
-    them in the adversarial phase for the stability term and the stable-epoch check only (they have
-    no p^H), so the gate learns where to hold back on music it does not imitate."""
-    tempos = config.stability_tempos
-    if tempos and config.human_variant_share > 0:
-        raise ValueError("stability_tempos and human_variant_share exclude each other (no p^H for the songs)")
-    return [change_tempo(d.features, tempos[i % len(tempos)]) for i, d in enumerate(dances)] if tempos else []
+    tempo factor ``stability_tempos[i % k]`` (:func:`choreo.music.features.change_tempo`), then the
+    music of each file in ``stability_music`` (:func:`choreo.music.features.features_for_file`), its
+    first ``stability_music_s`` s. G dances them in the adversarial phase for the stability term and
+    the stable-epoch check only (they have no p^H), so the gate learns where to hold back on music it
+    does not imitate."""
+    tempos, music = config.stability_tempos, config.stability_music
+    if (tempos or music) and config.human_variant_share > 0:
+        raise ValueError("stability songs and human_variant_share exclude each other (no p^H for the songs)")
+    songs = [change_tempo(d.features, tempos[i % len(tempos)]) for i, d in enumerate(dances)] if tempos else []
+    frames = round(config.stability_music_s * FPS) if config.stability_music_s > 0 else None
+    return songs + [np.ascontiguousarray(features_for_file(path).values[:frames]) for path in music]
 
 
 @dataclass(frozen=True)
