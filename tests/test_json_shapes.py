@@ -294,6 +294,12 @@ def test_train_summary(capsys):
                                   "gate 0.30; it started at 0.50, where wider starts fell), the rest 0.70 (the reaction "
                                   "limit kept a factor of 0.50 of it on average, where the planted feet cannot give "
                                   "the floor reaction it asks for)")
+    from choreo.cli.learn import _print_summary
+
+    _print_summary(summary, {"model": Path("ck/model.pt")})  # what train prints without --json
+    printed = " ".join(capsys.readouterr().err.split())  # the console is stderr
+    assert "done: 2 pre-training + 2 adversarial epochs" in printed and "DanceHAT model from epoch 4" in printed
+    assert "motion ratio 0.45 of the dancer's" in printed and "model: ck/model.pt" in printed
     history[-1]["motion_all"] = 0.6
     assert training_summary(progress, "nao", ["a", "b"], TrainConfig())["motion_note"] == ""  # the target met
     before = training_summary(Progress(), "nao", [], TrainConfig())  # nothing trained yet: nulls

@@ -154,10 +154,14 @@ def train_command(
     console.print(f"{bot.name}: {len(dances)} dances, {sum(d.duration_s for d in dances):.1f} s of music; "
                   f"{how}; checkpoints in {folder}")
     summary = _run_with_progress(trainer, bot.name, folder)
-    files = training_files(folder)
     if json_out:
         emit_json(train_json(bot.name, folder, summary))
         return
+    _print_summary(summary, training_files(folder))
+
+
+def _print_summary(summary: dict[str, Any], files: dict[str, Path]) -> None:
+    """``choreo train``'s closing lines: epochs, time, the kept model's figures, the notes, the files."""
     verdict = "" if summary["dancehat_stable"] else ", [red]not yet stable[/red]"
     console.print(
         f"done: {summary['pretrain_epochs']} pre-training + {summary['adversarial_epochs']} adversarial epochs in "
