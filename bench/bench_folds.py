@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-TRAINING = ("DANCE_C_2", "DANCE_C_4", "DANCE_C_7", "DANCE_R_3", "DANCE_R_4", "DANCE_R_7", "DANCE_R_8", "DANCE_R_9")
 FOLDS = {1: ("DANCE_C_2", "DANCE_R_3"), 2: ("DANCE_C_4", "DANCE_R_4"), 3: ("DANCE_C_7", "DANCE_R_7"),
          4: ("DANCE_R_8", "DANCE_R_9")}
+TRAINING = tuple(sorted(name for pair in FOLDS.values() for name in pair))  # the 8 Rumba and Cha-cha dances
 DEFAULT_TRAIN = ["--epochs", "50", "--seed", "0", "--channels", "128", "--smooth-leg-targets", "--threads", "1"]
 ROWS = (("g_only", "G-only"), ("dancehat", "DanceHAT"), ("exported", "DanceHAT as exported"))
 FIGURES = ("completion_ratio", "mse", "beat_alignment", "motion_ratio")

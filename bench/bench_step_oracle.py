@@ -26,15 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-TRAINING = ("DANCE_C_2", "DANCE_C_4", "DANCE_C_7", "DANCE_R_3", "DANCE_R_4", "DANCE_R_7", "DANCE_R_8", "DANCE_R_9")
-
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robot", required=True)
     ap.add_argument("--checkpoint", type=Path, required=True, help="the model whose base pose the dances move about")
     ap.add_argument("--scales", nargs="+", default=["1:1", "0.5:1", "0.5:0"], help="LEGS:REST factors")
-    ap.add_argument("--dances", nargs="+", default=list(TRAINING))
+    ap.add_argument("--dances", nargs="+", default=None, help="default: every Rumba and Cha-cha sequence")
     ap.add_argument("--planted-limit", action="store_true")
     args = ap.parse_args()
 
@@ -55,7 +53,8 @@ def main() -> None:
     base = base_pose_of(load_model(args.checkpoint, robot).generator("dancehat"))
     legs = leg_mask(robot)
     folder = shared_dir() / "reference" / "dance" / "tang2018"
-    dances = load_many([folder / name for name in args.dances], robot)
+    names = args.dances or sorted(p.name for p in folder.iterdir() if p.name.startswith(("DANCE_R_", "DANCE_C_")))
+    dances = load_many([folder / name for name in names], robot)
     stepper = build_stages(robot, StageConfig(step_feet=True), base)
     planted = DanceStabilizer(robot, base, limit=True) if args.planted_limit else None
     rows = []
