@@ -33,8 +33,7 @@ def looped_features(minutes: float) -> np.ndarray:
     y, sr = sf.read(ROOT / "examples" / "demo.ogg", dtype="float32")
     y = y.mean(axis=1) if y.ndim == 2 else y
     n = int(minutes * 60 * sr)
-    features = music_features(np.tile(y, int(np.ceil(n / len(y))))[:n], sr)
-    return getattr(features, "values", features)
+    return music_features(np.tile(y, int(np.ceil(n / len(y))))[:n], sr).values
 
 
 def main() -> None:

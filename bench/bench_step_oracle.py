@@ -6,7 +6,7 @@ Usage::
                                       [--dances DANCE_C_2 DANCE_C_4 ...] [--planted-limit]
 
 For each ``LEGS:REST`` pair, each training dance's p^H (the human dance retargeted to the robot,
-``choreo.training.data``) is low-passed as G's legs are (0.1 s), its legs' deviation from the
+``choreo.training.data``) has every joint low-passed (a 0.1 s Gaussian, G's leg filter), its legs' deviation from the
 checkpoint's base pose times LEGS and the other joints' times REST, faded in from the base pose
 over 2 s, and put through :class:`choreo.body.stepping.Stepper` (the generation-time stepper,
 guards on); MuJoCo plays the result on the nominal robot. ``--planted-limit`` first holds the upper
