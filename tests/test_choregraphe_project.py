@@ -2,9 +2,10 @@
 
 The written ``.pml``, ``manifest.xml`` and ``behavior.xar`` are parsed with ``xml.etree`` (not with
 choreo's reader) and checked against the structure of public Choregraphe projects
-(docs/export-formats.md 4b). Then: ``choreo dance --export x.pml`` and ``choreo simulate x.pml`` on
-the command line, no overwrite without ``--force``, a song that is a link or a FIFO refused, and a
-``.pml`` that names a file outside its folder refused.
+(docs/export-formats.md 4b), the timeline's keys (frames, degrees) against the export plan. Then:
+``choreo dance --export x.pml`` and ``choreo simulate x.pml`` on the command line, no overwrite without
+``--force``, a song that is a link or a FIFO refused, and a ``.pml`` that names a file outside its folder
+refused.
 """
 
 from __future__ import annotations
@@ -99,6 +100,26 @@ def check_project(robot, pml: Path, song: Path | None) -> ET.Element:
     return root
 
 
+def check_keys(robot, xar: Path, plan) -> None:
+    """The timeline's ``Key`` elements, parsed with xml.etree, against the plan's keys: a key at time t s is
+    at frame round(25 t) + 1 (start_frame 1, 25 fps), its value in degrees (rounded to 1e-4); a coupled
+    joint (NAO RHipYawPitch) holds its source's keys through its multiplier and offset."""
+    root = ET.parse(xar).getroot()
+    (timeline,) = [t for t in root.iter(NS + "Timeline") if t.find(NS + "ActuatorList") is not None]
+    curves = {c.get("actuator"): c.findall(NS + "Key") for c in timeline.iter(NS + "ActuatorCurve")}
+    keys = plan.keyframes
+    assert list(keys.joint_names) == list(robot.joint_names)
+    sources = {name: (name, 1.0, 0.0) for name in robot.joint_names}
+    sources.update({c.name: (c.source, c.multiplier, c.offset) for c in robot.config.coupled})
+    assert set(curves) == set(sources)
+    for name, (source, multiplier, offset) in sources.items():
+        j = robot.joint_names.index(source)
+        frames = [int(k.get("frame")) for k in curves[name]]
+        degrees = np.array([float(k.get("value")) for k in curves[name]])
+        assert frames == [round(t * 25) + 1 for t in keys.times[j]], name
+        assert np.allclose(degrees, np.degrees(multiplier * keys.angles[j] + offset), atol=6e-5, rtol=0), name
+
+
 # --- the library ------------------------------------------------------------------------------------
 def test_a_project_holds_the_timeline_and_the_song_and_reads_back(nao, tmp_path):
     song = song_file(tmp_path)
@@ -113,6 +134,13 @@ def test_a_project_holds_the_timeline_and_the_song_and_reads_back(nao, tmp_path)
     assert set(result.extra_paths) == {folder / "manifest.xml", folder / "behavior_1" / "behavior.xar",
                                        folder / "behavior_1" / "song.wav"}
     check_project(nao, result.path, song)
+    xar_path = folder / "behavior_1" / "behavior.xar"
+    check_keys(nao, xar_path, plan)
+    wrong = tmp_path / "wrong.xar"  # the check sees one key off by 0.01 degree
+    wrong.write_text(re.sub(r'(<Key frame="\d+" value=")(-?[\d.]+)"',
+                            lambda m: f'{m[1]}{float(m[2]) + 0.01:g}"', xar_path.read_text(), count=1))
+    with pytest.raises(AssertionError):
+        check_keys(nao, wrong, plan)
     # read back by the path asked for and by the .pml: the motion of the timeline, and of a bare .xar
     bare = write_dance(tmp_path / "bare.xar", nao, plan_export(nao, dance(nao), "choregraphe"), metadata=meta)
     xar = read_dance(folder / "behavior_1" / "behavior.xar", nao)
@@ -136,6 +164,7 @@ def test_a_project_without_a_song_is_valid(nao, tmp_path):
     result = write_dance(tmp_path / "plain.pml", nao, dance(nao), metadata={"song_file": "elsewhere.mp3"})
     assert result.path == tmp_path / "plain" / "plain.pml"
     check_project(nao, result.path, None)
+    check_keys(nao, result.path.parent / "behavior_1" / "behavior.xar", result.plan)
     back = read_dance(tmp_path / "plain.pml", nao)
     assert back.metadata["song_file"] == "elsewhere.mp3" and "song_path" not in back.metadata
 

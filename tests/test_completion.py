@@ -1,10 +1,16 @@
-"""Shell completion (typer's): ``--robot`` offers the known robots, ``--show-completion`` prints the script.
+"""Shell completion (typer's): ``--robot`` offers the known robots, ``--show-completion`` prints the script,
+``--install-completion`` writes it and sources it from ``~/.bashrc``.
 
 Completion runs the way the shell script runs it: ``choreo`` with ``_CHOREO_COMPLETE=complete_bash`` and
 the words typed so far in ``COMP_WORDS``/``COMP_CWORD``; it prints one candidate a line and exits 0.
 """
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from conftest import run_cli
@@ -73,10 +79,28 @@ def test_show_completion_prints_the_script(monkeypatch, capsys):
     assert capsys.readouterr().out.strip() == script.strip()
 
 
-def test_help_lists_the_completion_options(capsys):
+def test_install_completion_writes_the_script_that_bashrc_sources(capsys, tmp_path):
+    """``choreo --install-completion bash`` in a process of its own, HOME in tmp_path; then a real bash
+    sources that .bashrc and its completion function offers the robots."""
     assert main(["--help"]) == 0
-    out = capsys.readouterr().out
-    assert "--install-completion" in out and "--show-completion" in out
+    assert "--install-completion" in capsys.readouterr().out
+    # the shell as a value, not detected from the process that runs the test
+    env = {"HOME": str(tmp_path), "_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION": "1"}
+    proc = run_cli("--install-completion", "bash", env=env)
+    script = tmp_path / ".bash_completions" / "choreo.sh"
+    assert proc.returncode == 0, proc.stderr
+    assert f"completion installed in {script}" in proc.stdout
+    assert "complete -o default -F _choreo_completion choreo" in script.read_text()
+    assert f"source '{script}'" in (tmp_path / ".bashrc").read_text().splitlines()
+    assert run_cli("--install-completion", "bash", env=env).returncode == 0  # again: sourced once
+    assert (tmp_path / ".bashrc").read_text().count("source ") == 1
+    words = 'COMP_WORDS=(choreo dance song.mp3 --robot n); COMP_CWORD=4; _choreo_completion choreo'
+    shell = subprocess.run(["bash", "--norc", "--noprofile", "-c",
+                            f'source "$HOME/.bashrc"; {words}; printf "%s\\n" "${{COMPREPLY[@]}}"'],
+                           check=False, capture_output=True, text=True, timeout=120,
+                           env={**os.environ, **env, "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"})
+    assert shell.returncode == 0, shell.stderr
+    assert shell.stdout.split() == ["nao"]
 
 
 def test_completion_through_the_installed_entry_point():

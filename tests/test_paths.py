@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from choreo.paths import cache_dir, choreo_home, user_checkpoints_dir, user_robots_dir
 
 
@@ -44,12 +46,21 @@ def test_choreo_cache_moves_the_cache_alone(monkeypatch, tmp_path):
 
 
 def test_the_features_cache_writes_under_xdg_cache_home(monkeypatch, tmp_path):
-    """The music features' cache file is placed by :func:`cache_dir` (no path of its own)."""
-    from choreo.music.features import feature_cache_path
+    """Analysing a song fills the features cache in ``$XDG_CACHE_HOME/choreo/features`` with its features."""
+    import soundfile as sf
+    from test_features import click_track
+
+    from choreo.music.audio import ANALYSIS_SR
+    from choreo.music.features import MusicFeatures, feature_cache_path, features_for_file
 
     monkeypatch.delenv("CHOREO_HOME", raising=False)
     monkeypatch.delenv("CHOREO_CACHE", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg-cache"))
     song = tmp_path / "song.wav"
-    song.write_bytes(b"RIFF")
-    assert feature_cache_path(song).is_relative_to(tmp_path / "xdg-cache" / "choreo" / "features")
+    sf.write(song, click_track(120, 2.0)[0], ANALYSIS_SR)
+    features = features_for_file(song)
+    folder = tmp_path / "xdg-cache" / "choreo" / "features"
+    (entry,) = folder.iterdir()
+    assert entry == feature_cache_path(song) and entry.stat().st_size > 0
+    assert np.array_equal(MusicFeatures.load(entry).values, features.values)
+    assert np.array_equal(features_for_file(song).values, features.values) and list(folder.iterdir()) == [entry]

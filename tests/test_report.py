@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 from html.parser import HTMLParser
@@ -198,6 +199,29 @@ def test_the_commands_check_the_page_before_any_work(short_dance, tmp_path, caps
     assert len(_parse(tmp_path / "p.html").videos) == 1
 
 
+def _title(source: str) -> str:
+    (title,) = re.findall(r"<title>(.*?)</title>", source)
+    return title
+
+
+def test_choreo_dance_writes_its_page(short_dance, tmp_path, capsys):
+    """``choreo dance ... --report show.html`` through the typer app: the dance, then its page beside it."""
+    _, song, ckpt, _ = short_dance
+    out, page = tmp_path / "show.json", tmp_path / "show.html"
+    args = ["dance", str(song), "--robot", "nao", "--export", str(out), "--checkpoint", str(ckpt),
+            "--report", str(page), "--json"]  # verified on the ensemble: the page's table
+    assert main(args) == 0, capsys.readouterr().err
+    report = json.loads(capsys.readouterr().out)
+    assert report["output"] == str(out) and report["report"] == str(page) and out.is_file()
+    source = page.read_text(encoding="utf-8")
+    parsed = _parse(page)
+    _self_contained(parsed, source)
+    assert _title(source) == "song.wav on SoftBank NAO V6"
+    assert parsed.tables == 1 and parsed.headers == ["robot model", "figures", "completion"]
+    assert parsed.images and "joint angles over time" in [i["alt"] for i in parsed.images]
+    assert "show.json" in " ".join(parsed.text)
+
+
 # --- an evaluation -------------------------------------------------------------------------------
 def _figures(completion: float) -> dict:
     return {"mse": 0.02, "completion_ratio": completion, "beat_alignment": 0.3, "motion_ratio": 0.8,
@@ -250,6 +274,43 @@ def test_the_evaluation_page_of_the_shipped_model(evaluated, tmp_path):
     parsed = _parse(stages)
     assert parsed.headers[0] == "stages" and "none" in parsed.text and "all" in parsed.text
     assert "completion per dance and stage level" in [i["alt"] for i in parsed.images]
+
+
+@pytest.fixture(scope="module")
+def tang_cut(shared, tmp_path_factory) -> Path:
+    """A sequence folder: the first 4 s (100 frames at 25 fps) of the shared DANCE_C_2 with a 5 s click song."""
+    source = shared / "reference" / "dance" / "tang2018" / "DANCE_C_2"
+    if not source.is_dir():
+        pytest.skip(f"{source} not in the shared data")
+    data = json.loads((source / "skeletons.json").read_text())
+    folder = tmp_path_factory.mktemp("tang") / "DANCE_T_1"
+    folder.mkdir()
+    (folder / "skeletons.json").write_text(json.dumps(
+        {"length": 100, "center": data["center"][:100], "skeletons": data["skeletons"][:100]}))
+    (folder / "config.json").write_text(json.dumps({"start_position": 0, "end_position": 100}))
+    _short_song(folder / "audio.wav")
+    return folder
+
+
+def test_choreo_evaluate_writes_its_page(nao, tang_cut, tmp_path, capsys):
+    """``choreo evaluate ... --report eval.html`` through the typer app, on one 4 s dance with a calm model."""
+    ckpt = _calm_checkpoint(nao, tmp_path)
+    page = tmp_path / "eval.html"
+    args = ["evaluate", "--robot", "nao", str(tang_cut), "--checkpoint", str(ckpt), "--threads", "2",
+            "--report", str(page), "--json"]
+    assert main(args) == 0, capsys.readouterr().err
+    result = json.loads(capsys.readouterr().out)
+    assert [d["name"] for d in result["per_dance"]] == ["DANCE_T_1"]
+    source = page.read_text(encoding="utf-8")
+    parsed = _parse(page)
+    _self_contained(parsed, source)
+    assert _title(source) == "nao: Table II" and parsed.tables == 1
+    assert {"MSE (rad²)", "completion"} <= set(parsed.headers)
+    assert "completion per dance" in [i["alt"] for i in parsed.images]
+    text = " ".join(parsed.text)
+    assert "DANCE_T_1" in text and "DanceHAT, exported" in text
+    assert main(args) == 2  # the page is there: no overwrite without --force, before any work
+    assert capsys.readouterr().err.strip().startswith("error:")
 
 
 @pytest.mark.slow
