@@ -60,6 +60,8 @@ OP2_FORMATS = ("op2", "csv", "ros", "choreo")
 #: The formats tested in a module of their own: a Choregraphe project (tests/test_choregraphe_project.py).
 OWN_TESTS = ("choregraphe-project",)
 SPEED_TOL = 1e-6
+#: Formats whose readers open a file by its extension, so a name without it is refused (docs/export-formats.md 6).
+NAMED_BY_EXTENSION = {"rosbag": ".mcap"}
 
 
 @pytest.fixture(scope="module")
@@ -500,6 +502,11 @@ def test_the_format_table_names_each_format_once_and_every_entry_round_trips(nao
         robot = op2 if entry.name == "op2" else nao
         plan = plan_export(robot, smooth_dance(robot, 2.0, 1, 0.2, 0.5), entry.name)
         path = tmp_path / f"{entry.name}.dance"
+        if entry.name in NAMED_BY_EXTENSION:  # refused under a neutral name; read back by its name alone
+            with pytest.raises(ExportError, match=f"give a name ending in {NAMED_BY_EXTENSION[entry.name]}"):
+                write_dance(path, robot, plan, format=entry.name)
+            assert not path.exists()
+            path = tmp_path / f"{entry.name}.dance{NAMED_BY_EXTENSION[entry.name]}"
         result = write_dance(path, robot, plan, format=entry.name, metadata=META)
         assert result.format == entry.name and result.plan is plan
         back = read_dance(path, None, format=entry.name)

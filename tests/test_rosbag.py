@@ -1,7 +1,8 @@
 """The ROS 2 bag (``rosbag``, .mcap) and the FollowJointTrajectory goal (``ros-goal``, .goal.yaml), issue 26.
 
 Bags are written through choreo's API and CLI and read back with rosbags' own Reader (not choreo's
-reader): topics, message types and counts, joint names, times and positions against the plan. Broken
+reader): topics, message types and counts, joint names, times and positions against the plan; also
+with rosbags' AnyReader on the message definitions the file holds (no typestore given). Broken
 and hostile bags are made with rosbags' Writer or by cutting real ones, and must give exit 2 with one
 ``error:`` line.
 """
@@ -19,7 +20,7 @@ from test_features import click_track
 from test_hostile_input import _refused
 
 from choreo.cli.main import main
-from choreo.errors import OutputExistsError, TrajectoryError
+from choreo.errors import ExportError, OutputExistsError, TrajectoryError
 from choreo.export import plan_export, read_dance, write_dance
 from choreo.export.ros import joint_trajectory
 from choreo.music.audio import ANALYSIS_SR
@@ -73,6 +74,66 @@ def test_the_bag_holds_the_trajectory_the_states_and_the_metadata(nao, bag):
     meta = json.loads(text.data)
     assert kind == "std_msgs/msg/String" and stamp == 0
     assert meta["robot"] == "nao" and meta["format"] == "rosbag" and meta["verified"] is True
+
+
+def _mcap_schemas(data: bytes) -> dict[str, tuple[str, str]]:
+    """The MCAP Schema records (opcode 0x03) of a bag, walked by hand: name -> (encoding, text)."""
+    schemas, pos = {}, 8  # after the magic
+    while pos < len(data) - 8:
+        op, length = data[pos], int.from_bytes(data[pos + 1:pos + 9], "little")
+        body, pos = data[pos + 9:pos + 9 + length], pos + 9 + length
+        if op != 0x03:
+            continue
+        fields, at = [], 2  # after the schema id (uint16): name, encoding, data, each length-prefixed (uint32)
+        for _ in range(3):
+            size = int.from_bytes(body[at:at + 4], "little")
+            fields.append(body[at + 4:at + 4 + size].decode())
+            at += 4 + size
+        schemas[fields[0]] = (fields[1], fields[2])
+    return schemas
+
+
+def test_the_bag_decodes_with_the_message_definitions_it_holds(nao, bag):
+    """rosbags' AnyReader with no default typestore builds its types from the definitions in the file alone."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.interfaces import MessageDefinitionFormat
+
+    path, plan = bag
+    schemas = _mcap_schemas(path.read_bytes())
+    with AnyReader([path]) as reader:
+        connections = {c.topic: c for c in reader.connections}
+        assert sorted(connections) == [METADATA, STATES, TRAJECTORY]
+        for c in connections.values():  # ROS 2 .msg text, as the MCAP's ros2msg schema holds it
+            assert c.msgdef.format == MessageDefinitionFormat.MSG and c.msgdef.data.strip()
+            assert schemas[c.msgtype] == ("ros2msg", c.msgdef.data)
+        own, *used = connections[TRAJECTORY].msgdef.data.split("=" * 80 + "\n")
+        assert own == "std_msgs/Header header\nstring[] joint_names\ntrajectory_msgs/JointTrajectoryPoint[] points\n"
+        assert [u.splitlines()[0] for u in used] == ["MSG: std_msgs/Header", "MSG: builtin_interfaces/Time",
+                                                      "MSG: trajectory_msgs/JointTrajectoryPoint",
+                                                      "MSG: builtin_interfaces/Duration"]
+        assert connections[STATES].msgdef.data.startswith(
+            "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n")
+        assert set(reader.typestore.types) == {  # the file's types only, no ROS distribution's store
+            "std_msgs/msg/String", "std_msgs/msg/Header", "builtin_interfaces/msg/Time",
+            "builtin_interfaces/msg/Duration", "trajectory_msgs/msg/JointTrajectory",
+            "trajectory_msgs/msg/JointTrajectoryPoint", "sensor_msgs/msg/JointState"}
+        decoded = {topic: [(stamp, reader.deserialize(raw, c.msgtype)) for c, stamp, raw in reader.messages([c])]
+                   for topic, c in connections.items()}
+    ((_, trajectory),) = decoded[TRAJECTORY]
+    keys, names = plan.keyframes, list(trajectory.joint_names)
+    assert names == joint_trajectory(nao, plan)["joint_names"]
+    assert np.allclose(_times(p.time_from_start for p in trajectory.points), keys.times[0], atol=1e-6, rtol=0)
+    states = decoded[STATES]
+    assert len(states) == keys.times[0].size
+    assert np.allclose([stamp * 1e-9 for stamp, _ in states], keys.times[0], atol=1e-6, rtol=0)
+    state_positions = np.array([state.position for _, state in states])
+    positions = np.array([p.positions for p in trajectory.points])
+    for j, name in enumerate(nao.joint_names):
+        assert np.allclose(positions[:, names.index(name)], keys.angles[j], atol=1e-6, rtol=0), name
+        assert np.allclose(state_positions[:, names.index(name)], keys.angles[j], atol=1e-6, rtol=0), name
+    assert all(list(state.name) == names for _, state in states)
+    ((_, text),) = decoded[METADATA]
+    assert json.loads(text.data)["robot"] == "nao"
 
 
 def test_the_states_run_at_the_control_rate_with_finite_velocities(nao, bag):
@@ -161,6 +222,24 @@ def test_choreo_dance_exports_a_verified_bag_and_simulate_reads_it(short_song, n
     assert main(["simulate", str(out), "--robot", "nao", "--json"]) == 0, capsys.readouterr().err
     assert json.loads(capsys.readouterr().out)["completion_ratio"] == 1.0
     _refused(["dance", str(short_song), "--robot", "nao", "--export", str(out)], capsys, "--force")
+
+
+def test_a_bag_named_without_mcap_is_refused_before_any_work(nao, dance, short_song, tmp_path, capsys):
+    """rosbags' Reader picks the storage by the extension: a bag under another name could not be opened."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
+
+    bag = write_dance(tmp_path / "show.mcap", nao, dance).path
+    (tmp_path / "copy.bin").write_bytes(bag.read_bytes())
+    with pytest.raises(AnyReaderError, match="Unrecognized storage format"):
+        AnyReader([tmp_path / "copy.bin"])
+    for name in ("show.bag", "show.MCAP", "show"):
+        with pytest.raises(ExportError, match="give a name ending in .mcap"):
+            write_dance(tmp_path / name, nao, dance, format="rosbag")
+    out = tmp_path / "cli.bag"
+    last = _refused(["dance", str(short_song), "--robot", "nao", "--export", str(out), "--format", "rosbag"],
+                    capsys, "give a name ending in .mcap")
+    assert str(out) in last
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["copy.bin", "show.mcap"]
 
 
 # --- broken and hostile bags ---------------------------------------------------------------------

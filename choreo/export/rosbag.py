@@ -15,7 +15,8 @@ with ROS 2 Humble's definitions (rosbags' typestore; these messages are unchange
 rosbags' Writer makes a bag folder (``metadata.yaml`` and ``NAME.mcap``); the ``.mcap`` holds the same
 bag metadata in its own ``rosbag2`` record, so the bag is written in a scratch folder beside the target
 and its ``.mcap`` alone is renamed into place (atomically, never over a file without ``force``).
-Chunks are not compressed; the bag metadata is version 8.
+Chunks are not compressed; the bag metadata is version 8. The name must end in ``.mcap`` (also with
+``--format rosbag``): rosbags' Reader (and ``ros2 bag`` without ``-s``) chooses the storage by it.
 
 Reading is bounded: the file is read whole (at most ``MAX_DANCE_FILE_BYTES``), its MCAP records are
 walked before rosbags' Reader sees the bytes, and a bag with compressed chunks is refused (a chunk
@@ -34,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from choreo.errors import TrajectoryError
+from choreo.errors import ExportError, TrajectoryError
 from choreo.export.base import ExportPlan, ExportResult, file_metadata, metadata_json
 from choreo.export.csvfile import plan_sampled
 from choreo.export.ros import joint_trajectory, points_trajectory
@@ -69,10 +70,20 @@ def plan_rosbag(robot: Robot, trajectory: Trajectory) -> ExportPlan:
 
 
 # --- writing ------------------------------------------------------------------------------------
+def check_bag_path(path: Path, force: bool) -> Path:
+    """Refuse, before any work, a bag name not ending in ``.mcap`` (rosbags' Reader picks the storage by
+    that extension and refuses any other), then the checks of any output file."""
+    path = Path(path)
+    if path.suffix != ".mcap":
+        raise ExportError(f"{path}: a ROS 2 bag is opened by its .mcap extension (rosbags, ros2 bag); "
+                          "give a name ending in .mcap")
+    return check_output_path(path, force)
+
+
 def write_rosbag(path: Path, robot: Robot, trajectory: Trajectory | ExportPlan,
                  metadata: dict[str, Any] | None = None, force: bool = False) -> ExportResult:
     """Write the bag ``.mcap`` atomically (never over an existing file unless ``force``)."""
-    path = check_output_path(Path(path), force)
+    path = check_bag_path(path, force)
     plan = trajectory if isinstance(trajectory, ExportPlan) else plan_rosbag(robot, trajectory)
     text = metadata_json(file_metadata(robot, plan, metadata))
     with atomic_path(path, force=force) as tmp:
