@@ -24,7 +24,7 @@ from test_dance import _checkpoint
 
 from choreo.cli.main import main
 from choreo.dance.pipeline import make_dance
-from choreo.dance.repair import repair
+from choreo.dance.repair import attenuate, changed, repair, window_weights
 from choreo.errors import VerificationError
 from choreo.export import read_dance
 from choreo.motion.safety import check_safe, make_safe
@@ -178,3 +178,47 @@ def test_a_dance_written_unverified_records_every_servo_model_played_in_full(bip
         fresh = ServoEnsemble(biped, dance_ensemble(biped)).play(sim, read_dance(out, biped))
     assert recorded == pytest.approx([m.result.completion_ratio for m in fresh.members], abs=1e-6)
     assert report.completion_ratio == pytest.approx(fresh.worst.result.completion_ratio, abs=1e-6)
+
+
+def test_the_global_stage_steps_its_tail_up_where_each_fall_moves_later():
+    """Three tips (2, 9, 16 s) on the tiny biped: a local round saves the first, the legs' weakest tail
+    (1/8) from 6 s before the second fall saves the second and the robot then falls at the third; the
+    next 1/8 starts from 6 s before that fall. The middle tip keeps 7/8 of its motion, where one
+    bisected tail for both would have cut it to the third's need (about 3/4)."""
+    robot = Robot.from_dir(DATA / "tiny_biped")
+    t = np.arange(0.0, 22.0, 0.01)
+    amplitudes = (1.0, 0.6, 0.65)
+    tips = sum(a * np.clip(1.0 - np.abs(t - c) / 0.4, 0.0, 1.0) for a, c in zip(amplitudes, (2.0, 9.0, 16.0)))
+    dance = Trajectory(robot.joint_names, t, robot.stand_pose + tips[:, None] * (HIPS_FORWARD - robot.stand_pose), {})
+    resafe = partial(make_safe, robot, ramps=True)
+    with Simulator(robot, nthread=1) as sim:
+        fixed = repair(robot, dance, sim.play, make_safe=resafe, local_rounds=1)
+    rounds = [(h.get("stage"), h.get("amount"), h["fall_time_s"] is None) for h in fixed.history[1:]]
+    assert rounds == [("local", 0.5, False), ("global", 0.125, False), ("global", 0.125, True)]
+    assert 15.0 < fixed.history[2]["fall_time_s"] < 16.5 and fixed.completed
+    hip = robot.joint_names.index("l_hip")
+    lift = np.abs(fixed.trajectory.angles[:, hip] - robot.stand_pose[hip]) / abs(HIPS_FORWARD[hip] - robot.stand_pose[hip])
+    near = lambda c: np.abs(fixed.trajectory.times - c) < 0.5  # noqa: E731
+    assert lift[near(9.0)].max() > 0.85 * amplitudes[1]
+    assert lift[near(16.0)].max() < 0.8 * amplitudes[2]
+
+
+def test_a_candidate_keeps_its_base_frames_before_its_change_bit_for_bit():
+    """``make_safe`` run again after a change at 13.5-15 s moves frames seconds before it (its filters
+    run both ways); the repair's candidate keeps the frames up to 0.5 s before the change as they were,
+    so its simulation is its base's until then, and is ``make_safe``'s from the change on."""
+    robot = Robot.from_dir(DATA / "tiny_biped")
+    t = np.arange(0.0, 20.0, 0.01)
+    wave = np.stack([0.6 * np.sin(2 * np.pi * f * t + p) for f, p in ((1.3, 0.4), (2.1, 2.0), (1.7, 4.1))], axis=1)
+    resafe = partial(make_safe, robot, ramps=False)
+    base = resafe(Trajectory(robot.joint_names, t, robot.stand_pose + wave, {}))
+    weights = 0.125 * window_weights(base.times, 14.0, 15.0, 0.5)
+    legs = np.array([n != "neck" for n in robot.joint_names])
+    plain = resafe(attenuate(robot, base, weights, legs))
+    spliced = changed(robot, base, weights, legs, resafe)
+    before = base.times < 13.0
+    assert np.abs(plain.angles[before] - base.angles[before]).max() > 1e-3  # make_safe alone moves them
+    np.testing.assert_array_equal(spliced.angles[before], base.angles[before])
+    after = base.times >= 13.5
+    np.testing.assert_array_equal(spliced.angles[after], plain.angles[after])
+    assert check_safe(robot, spliced, from_stand=False) == []

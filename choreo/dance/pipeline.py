@@ -215,7 +215,7 @@ def make_dance(
     checkpoint: Path | None = None,
     seed: int = 0,
     force: bool = False,
-    max_repair_rounds: int = 12,
+    max_repair_rounds: int = 15,
     progress: ProgressCallback | None = None,
     verify: str = "ensemble",
 ) -> DanceReport:

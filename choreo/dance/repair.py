@@ -3,7 +3,9 @@
 A song the model was not trained on may make the robot fall. :func:`repair` finds the fall
 time t_f, pulls the legs (then, if needed, the whole body) towards the stand pose in a smooth
 window before t_f, and plays the result again, until the dance completes or the rounds run out.
-Each round touches only the part of the dance where the robot fell, so the rest stays as G made it.
+Each round touches only the part of the dance where the robot fell, so the rest stays as G made it;
+the frames before a change stay bit for bit as they were (:func:`changed`), so a candidate plays as
+its base did until the change.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ UPPER_BODY_CHAINS = ("left_arm", "right_arm", "head")
 GLOBAL_ROUNDS = 4
 """Verifications kept for the global stage (:func:`_least_amount`: the least attenuation, the full one
 and two bisections)."""
+STEP_ROUNDS = 3
+"""Verifications the global stage may add to its least attenuation while each falls later (:func:`_step_tails`)."""
 
 
 @dataclass
@@ -64,6 +68,32 @@ def attenuate(robot: Robot, trajectory: Trajectory, weights: np.ndarray, joints:
     return Trajectory(trajectory.joint_names, trajectory.times, angles, dict(trajectory.metadata))
 
 
+SPLICE_S = 0.5
+"""A candidate keeps its base's frames bit for bit up to this long (s) before its change begins."""
+SPLICE_JUMP_RAD = 1e-6
+"""...if ``make_safe`` moved the frame there by less than this (rad); else it is ``make_safe``'s as it is."""
+
+
+def changed(robot: Robot, base: Trajectory, weights: np.ndarray, joints: np.ndarray,
+            make_safe: Callable[[Trajectory], Trajectory]) -> Trajectory:
+    """``make_safe`` of ``base`` attenuated by ``weights`` (T,) on ``joints`` (J,) bool
+    (:func:`attenuate`), with ``base``'s own frames before the change (:data:`SPLICE_S`). ``make_safe``'s
+    filters run both ways, so a change late in a dance moves frames long before it by up to microradians;
+    a simulation of a dance near the edge of a fall diverges from the last one's from there, and may fall
+    before the change. With the frames before it as they were, a candidate plays as its base did until
+    its change begins."""
+    safe = make_safe(attenuate(robot, base, weights, joints))
+    touched = np.flatnonzero(weights > 0)
+    if touched.size == 0 or safe.times.shape != base.times.shape or not np.array_equal(safe.times, base.times):
+        return safe
+    keep = int(np.searchsorted(base.times, base.times[touched[0]] - SPLICE_S))
+    if keep == 0 or np.abs(safe.angles[keep] - base.angles[keep]).max() >= SPLICE_JUMP_RAD:
+        return safe
+    angles = safe.angles.copy()
+    angles[:keep] = base.angles[:keep]
+    return Trajectory(safe.joint_names, safe.times, angles, dict(safe.metadata))
+
+
 class _Attempts:
     """The verifications of one repair: counts them and records each in ``history``."""
 
@@ -94,7 +124,7 @@ def repair(
     trajectory: Trajectory,
     verify: Callable[[Trajectory], SimulationResult],
     make_safe: Callable[[Trajectory], Trajectory] = lambda t: t,
-    max_rounds: int = 12,
+    max_rounds: int = 15,
     local_rounds: int = 8,
     lead_s: float = 1.5,
     fade_s: float = 0.5,
@@ -107,10 +137,10 @@ def repair(
     the dance it changes. First up to ``local_rounds`` local fixes (legs towards the stand pose just
     before each fall, two strengths a spot; a dance on a servo ensemble falls at one spot after
     another); if the robot still falls, or falls again at a spot whose legs are already at the
-    stand pose, the least attenuation of the tail that completes (:func:`_least_amount`): the legs
-    from the spot it falls at then; if that falls, from the first trouble spot, the legs, then the
-    whole body (``GLOBAL_ROUNDS`` verifications are kept for it). At most ``max_rounds``
-    verifications in all.
+    stand pose, the least attenuation of the tail that completes: the legs from the spot it falls
+    at then, stepped (:func:`_step_tails`) and bisected (:func:`_least_amount`); if that falls, from
+    the first trouble spot, the legs, then the whole body (``GLOBAL_ROUNDS`` + ``STEP_ROUNDS``
+    verifications are kept for it). At most ``max_rounds`` verifications in all.
     """
     legs = _joint_mask(robot, LOWER_BODY_CHAINS)
     if not legs.any():
@@ -121,7 +151,7 @@ def repair(
         return RepairResult(trajectory, result, 0, False, history)
     attempt = _Attempts(verify, history)
     state = _Progress(trajectory, result, float(result.fall_time_s))
-    local = min(local_rounds, max(max_rounds - GLOBAL_ROUNDS, min(4, max_rounds)))
+    local = min(local_rounds, max(max_rounds - GLOBAL_ROUNDS - STEP_ROUNDS, min(4, max_rounds)))
     _repair_locally(robot, state, attempt, legs, make_safe, local, lead_s, fade_s)
     if state.result.fell:
         _repair_globally(robot, state, attempt, legs, make_safe, max_rounds, lead_s, fade_s)
@@ -145,10 +175,32 @@ def _repair_locally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np
         strength[key] = amount
         start = max(0.0, t_f - lead_s * (1.0 + amount))
         weights = amount * window_weights(state.current.times, start, t_f + 0.25, fade_s)
-        candidate = make_safe(attenuate(robot, state.current, weights, legs))
+        candidate = changed(robot, state.current, weights, legs, make_safe)
         state.result = attempt(candidate, {"stage": "local", "window_s": [round(start, 3), round(t_f + 0.25, 3)],
                                            "amount": amount})
         state.current = candidate
+
+
+def _step_tails(robot: Robot, state: _Progress, attempt: _Attempts, legs: np.ndarray,
+                make_safe: Callable[[Trajectory], Trajectory], max_rounds: int, lead_s: float,
+                fade_s: float) -> bool:
+    """Pull the ``legs`` (J,) bool by :data:`LEAST_AMOUNT` more from ``4 lead_s`` before the fall to
+    the dance's end, keeping each candidate that stands or falls ``lead_s`` later than the one
+    before, until one does not or ``attempt`` has made ``max_rounds``: a dance that falls spot after
+    spot gets a tail that strengthens where it needs to, not one attenuation from its first trouble
+    on. True if the last candidate was not kept (the least attenuation from the fall it left has
+    been tried)."""
+    while state.result.fell and attempt.rounds < max_rounds:
+        t_f = float(state.result.fall_time_s)
+        start = max(0.0, t_f - 4.0 * lead_s)
+        candidate = changed(robot, state.current, LEAST_AMOUNT * _tail_weights(state.current, start, fade_s), legs,
+                            make_safe)
+        result = attempt(candidate, {"stage": "global", "joints": "legs", "from_s": round(start, 3),
+                                     "amount": LEAST_AMOUNT})
+        if result.fell and float(result.fall_time_s) < t_f + lead_s:
+            return True
+        state.current, state.result = candidate, result
+    return False
 
 
 def _tail_weights(trajectory: Trajectory, start_s: float, fade_s: float) -> np.ndarray:
@@ -161,14 +213,23 @@ def _repair_globally(robot: Robot, state: _Progress, attempt: _Attempts, legs: n
                      fade_s: float) -> None:
     """The smallest attenuation of the dance's tail that completes. First the legs from ``4 lead_s``
     before the spot the dance falls at now: the spots before it stand (the local fixes made them, or
-    they always did) and stay as they are. If that falls (the legs' turn to the stand pose comes too
-    late), from the first trouble spot on: the legs, and if the legs at the stand pose still fall,
-    they stay there and the whole body is attenuated."""
+    they always did) and stay as they are; the least attenuation first, stepped up from each later
+    fall while it gets further (:func:`_step_tails`), then bisected. If that falls (the legs' turn to
+    the stand pose comes too late), from the first trouble spot on: the legs, and if the legs at the
+    stand pose still fall, they stay there and the whole body is attenuated."""
     late = max(0.0, float(state.result.fall_time_s) - 4.0 * lead_s)  # 2 lead_s was too late on NAO's R_3
     early = max(0.0, state.first_fall_s - 2.0 * lead_s)
     if late > early and attempt.rounds < max_rounds:
+        least_tried = False
+        if max_rounds - attempt.rounds >= 2:  # room for the full attenuation after it
+            limit = max(attempt.rounds + 1, min(attempt.rounds + 1 + STEP_ROUNDS, max_rounds - GLOBAL_ROUNDS + 1))
+            least_tried = _step_tails(robot, state, attempt, legs, make_safe, limit, lead_s, fade_s)
+            if not state.result.fell:
+                return
+            late = max(0.0, float(state.result.fall_time_s) - 4.0 * lead_s)
         weights = _tail_weights(state.current, late, fade_s)
-        found = _least_amount(robot, state.current, weights, legs, "legs", attempt, make_safe, max_rounds, late)
+        found = _least_amount(robot, state.current, weights, legs, "legs", attempt, make_safe, max_rounds, late,
+                              least_tried)
         if not found[1].fell:
             state.current, state.result = found
             return
@@ -191,20 +252,20 @@ LEAST_AMOUNT = 0.125
 
 def _least_amount(robot: Robot, base: Trajectory, weights: np.ndarray, joints: np.ndarray, label: str,
                   attempt: _Attempts, make_safe: Callable[[Trajectory], Trajectory],
-                  max_rounds: int, start_s: float) -> tuple[Trajectory, SimulationResult]:
+                  max_rounds: int, start_s: float, least_tried: bool = False) -> tuple[Trajectory, SimulationResult]:
     """The least fraction of ``weights`` (T,) on ``base`` (T frames) whose attenuation completes, and
-    its verdict: first :data:`LEAST_AMOUNT` (when it stands, nothing else is tried: a verification
-    that falls stops at the fall, one that stands plays every model to the end), then the full
+    its verdict: first :data:`LEAST_AMOUNT` unless ``least_tried`` (when it stands, nothing else is
+    tried: a verification that falls stops at the fall, one that stands plays every model to the end), then the full
     attenuation, then a bisection between the two to within 0.13. Where nothing completes: the full
     attenuation (the last tried if the rounds ran out first) and its fall."""
 
     def trial(amount: float) -> tuple[Trajectory, SimulationResult]:
-        candidate = make_safe(attenuate(robot, base, amount * weights, joints))
+        candidate = changed(robot, base, amount * weights, joints, make_safe)
         return candidate, attempt(candidate, {"stage": "global", "joints": label, "from_s": round(start_s, 3),
                                               "amount": round(amount, 3)})
 
-    lo = 0.0
-    if max_rounds - attempt.rounds >= 2:  # room for the full attenuation after it
+    lo = LEAST_AMOUNT if least_tried else 0.0
+    if not least_tried and max_rounds - attempt.rounds >= 2:  # room for the full attenuation after it
         least = trial(LEAST_AMOUNT)
         if not least[1].fell:
             return least
