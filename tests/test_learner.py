@@ -556,6 +556,32 @@ def test_stability_songs_are_simulated_but_not_imitated(nao, clip, tmp_path):
         Trainer(nao, [clip], tmp_path / "both", _tiny_config(stability_tempos=(1.1,), human_variant_share=0.5))
 
 
+def test_a_training_songs_tail_is_its_music_after_the_dance(nao, clip, tmp_path):
+    """``stability_tail_s``: the clip's own song from 1 s after the clip's last frame, 3 s of it, is
+    a stability song (the music of the training genre that G does not imitate); where the song's file
+    is not known there is none."""
+    from dataclasses import replace
+
+    from choreo.music.features import features_for_file
+    from choreo.training.tensors import song_tail, stability_songs
+
+    assert clip.audio_path is not None and clip.start_s > 20.0  # the crop from 20 s into the dance
+    cfg = _tiny_config(base_fractions=(0.5,), stability_tail_s=3.0, d_warmup_epochs=0)
+    (tail,) = stability_songs([clip], cfg)
+    first = int(round(clip.start_s * 100)) + clip.frames + 100
+    np.testing.assert_array_equal(tail, features_for_file(clip.audio_path).values[first:first + 300])
+    song = features_for_file(clip.audio_path).values
+    dance_first = int(round(clip.start_s * 100))
+    np.testing.assert_array_equal(clip.features, song[dance_first:dance_first + clip.frames])  # the same time base
+    assert song_tail(replace(clip, audio_path=None), 3.0) is None
+    trainer = Trainer(nao, [clip], tmp_path, cfg)
+    (stab,) = trainer.data.stability_features
+    trainer.close()
+    assert stab.shape[1:] == (300, 18)
+    with pytest.raises(ValueError, match="exclude"):
+        stability_songs([clip], _tiny_config(stability_tail_s=3.0, human_variant_share=0.5))
+
+
 def test_stability_music_is_other_music_danced_but_not_imitated(nao, clip, tmp_path):
     """``stability_music``: a song with no dancer (the demo song), its first ``stability_music_s``,
     is danced by G and simulated beside the training dance, and counts for the stable flag."""

@@ -113,6 +113,9 @@ def train_command(
         None, "--stability-music", exists=True, dir_okay=False, readable=True,
         help="An audio file G also dances in the adversarial phase, for D and the stable-epoch check only (no "
              "dancer to imitate), its first 60 s; repeat for several (docs/training.md; a new training only)."),
+    stability_tail: float = typer.Option(0.0, "--stability-tail", min=0, metavar="SECONDS",
+                                         help="Also dance each training song's music after its dance, up to "
+                                              "SECONDS, in the same way (docs/training.md; a new training only)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
     force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
     seed: int = typer.Option(0, "--seed", help="Random seed (the same seed gives the same model)."),
@@ -144,7 +147,7 @@ def train_command(
     make = TrainConfig.paper if stages == "none" else TrainConfig
     music = tuple(str(p.resolve()) for p in stability_music or ())
     config = make(seed=seed, leg_target_smoothing=smooth_leg_targets, step_feet=step_feet, stability_music=music,
-                  **{k: v for k, v in options.items() if v is not None})
+                  stability_tail_s=stability_tail, **{k: v for k, v in options.items() if v is not None})
     trainer = Trainer(bot, dances, folder, config=config, resume=resume, epochs=epochs, threads=threads,
                       time_limit_s=None if time_limit is None else 60.0 * time_limit)
     start = trainer.progress

@@ -27,11 +27,14 @@ BEAT_MASK_COLUMN = 16
 @dataclass(frozen=True)
 class TrainingDance:
     """One training pair: ``features`` (T, 18) float32, ``angles`` (T, J) float64 rad in the robot's
-    joint order, 100 fps (checked when made with :meth:`validated`)."""
+    joint order, 100 fps (checked when made with :meth:`validated`); frame 0 is ``start_s`` s into
+    the song ``audio_path`` (None: not known)."""
 
     name: str
     features: np.ndarray
     angles: np.ndarray
+    audio_path: str | None = None
+    start_s: float = 0.0
 
     @property
     def frames(self) -> int:
@@ -42,7 +45,8 @@ class TrainingDance:
         return (self.frames - 1) / FPS
 
     @classmethod
-    def validated(cls, name: str, features: np.ndarray, angles: np.ndarray, dof: int) -> TrainingDance:
+    def validated(cls, name: str, features: np.ndarray, angles: np.ndarray, dof: int,
+                  audio_path: str | None = None, start_s: float = 0.0) -> TrainingDance:
         """A dance from ``features`` (T, 18) and ``angles`` (T', J) rad checked for the robot's ``dof``
         joints, finite values and 2 s at least; both trimmed to the shorter length."""
         features = np.asarray(features, dtype=np.float32)
@@ -58,7 +62,7 @@ class TrainingDance:
             raise ChoreoError(f"dance {name} is shorter than 2 s; give longer dances")
         if not (np.all(np.isfinite(features[:n])) and np.all(np.isfinite(angles[:n]))):
             raise ChoreoError(f"dance {name} contains NaN or infinite values; re-run 'choreo prepare'")
-        return cls(name, features[:n], angles[:n])
+        return cls(name, features[:n], angles[:n], audio_path, float(start_s))
 
     def beat_times(self) -> np.ndarray:
         """Music beat times (s, dance time base) from the features' beat mask column."""
@@ -68,7 +72,8 @@ class TrainingDance:
         """The part [start_s, start_s + duration_s) of the dance (for short tests and benches)."""
         a = int(round(start_s * FPS))
         b = a + int(round(duration_s * FPS))
-        return TrainingDance(f"{self.name}[{start_s:g}s+{duration_s:g}s]", self.features[a:b], self.angles[a:b])
+        return TrainingDance(f"{self.name}[{start_s:g}s+{duration_s:g}s]", self.features[a:b], self.angles[a:b],
+                             self.audio_path, self.start_s + a / FPS)
 
 
 def _beat_column() -> int:
@@ -97,7 +102,8 @@ def training_dances(prepared: list[Any], robot: Any) -> list[TrainingDance]:
                 raise ChoreoError(f"dance {p.name} has no column for joints {missing} of robot {robot.name}; "
                                   "prepare the data again for this robot")
             angles = angles[:, [names.index(n) for n in robot.joint_names]]
-        dances.append(TrainingDance.validated(str(p.name), p.features, angles, robot.dof))
+        dances.append(TrainingDance.validated(str(p.name), p.features, angles, robot.dof,
+                                              getattr(p, "audio_path", None), float(getattr(p, "start_s", 0.0))))
     if not dances:
         raise ChoreoError("the dataset holds no dances; give a folder of dance sequences or a prepared dataset")
     return dances

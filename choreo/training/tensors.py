@@ -18,19 +18,38 @@ from choreo.training.config import TrainConfig
 from choreo.training.data import TrainingDance
 
 
+TAIL_GAP_S = 1.0
+"""A song's tail (:func:`song_tail`) starts this long (s) after its dance's last frame."""
+
+
+def song_tail(dance: TrainingDance, seconds: float) -> np.ndarray | None:
+    """Music features (T', 18) of ``dance``'s song after the dance: from :data:`TAIL_GAP_S` past its
+    last frame, at most ``seconds`` s; None where the song's file is not known or less than 2 s is left.
+    Music of the training genre that G does not imitate."""
+    if dance.audio_path is None or seconds <= 0:
+        return None
+    values = features_for_file(dance.audio_path).values
+    first = int(round(dance.start_s * FPS)) + dance.frames + int(round(TAIL_GAP_S * FPS))
+    tail = values[first:first + int(round(seconds * FPS))]
+    return np.ascontiguousarray(tail) if tail.shape[0] >= 2 * FPS else None
+
+
 def stability_songs(dances: list[TrainingDance], config: TrainConfig) -> list[np.ndarray]:
     """Music features (T', F) of the *stability songs*: training dance i's music resampled to the
-    tempo factor ``stability_tempos[i % k]`` (:func:`choreo.music.features.change_tempo`), then the
+    tempo factor ``stability_tempos[i % k]`` (:func:`choreo.music.features.change_tempo`), then each
+    training song's music after its dance (:func:`song_tail`, ``stability_tail_s``), then the
     music of each file in ``stability_music`` (:func:`choreo.music.features.features_for_file`), its
     first ``stability_music_s`` s. G dances them in the adversarial phase for the stability term and
     the stable-epoch check only (they have no p^H), so the gate learns where to hold back on music it
     does not imitate."""
-    tempos, music = config.stability_tempos, config.stability_music
-    if (tempos or music) and config.human_variant_share > 0:
+    tempos, music, tail_s = config.stability_tempos, config.stability_music, config.stability_tail_s
+    if (tempos or music or tail_s > 0) and config.human_variant_share > 0:
         raise ValueError("stability songs and human_variant_share exclude each other (no p^H for the songs)")
     songs = [change_tempo(d.features, tempos[i % len(tempos)]) for i, d in enumerate(dances)] if tempos else []
+    tails = [song_tail(d, tail_s) for d in dances] if tail_s > 0 else []
     frames = round(config.stability_music_s * FPS) if config.stability_music_s > 0 else None
-    return songs + [np.ascontiguousarray(features_for_file(path).values[:frames]) for path in music]
+    return songs + [t for t in tails if t is not None] + \
+        [np.ascontiguousarray(features_for_file(path).values[:frames]) for path in music]
 
 
 @dataclass(frozen=True)
