@@ -806,6 +806,53 @@ def test_paper_mode_trains_g_and_d_alone(nao, clip, tmp_path):
     np.testing.assert_allclose(generate(model, clip.features, robot=nao), generate_angles(g, clip.features))
 
 
+def test_fall_windows_are_cut_from_the_whole_dance_around_its_fall():
+    """:func:`fall_windows`: ``count`` windows of each dance that fell, none of one that stood, each
+    the dance's own frames (no ramp from the stand pose) with the fall 0.3-0.9 of the length past the ramp."""
+    from choreo.training.windows import build_windows, fall_windows
+
+    rng = np.random.default_rng(0)
+    picked, at = fall_windows(rng, [None, 500, 30], 3, ramp=50, length=200)
+    assert [w.dance for w in picked] == [1, 1, 1, 2, 2, 2] and not any(w.ramp for w in picked)
+    assert all(110 <= a < 230 for a in at[:3]) and all(w.start + a == 500 for w, a in zip(picked[:3], at[:3]))
+    assert all(w.start == 0 and a == 30 for w, a in zip(picked[3:], at[3:]))  # a fall near the start
+    dances = [torch.zeros(10, 2), torch.arange(2000.0).reshape(1000, 2), torch.ones(40, 2)]
+    win, valid = build_windows(dances, picked, torch.full((2,), -1.0), 50, 200)
+    for w, seq, n in zip(picked[:3], win[:3], valid[:3]):
+        assert n == 250 and torch.equal(seq, dances[1][w.start:w.start + 250])
+    assert list(valid[3:]) == [40, 40, 40]  # shorter than a window: padded, the valid frames counted
+
+
+def test_a_paper_epoch_labels_its_fall_windows_by_the_whole_dances_rollout(nao, clip, tmp_path):
+    """Paper mode (``fall_windows`` = 4): an epoch whose whole dance falls also puts 4 windows of
+    that dance into D's buffer, labelled by the whole dance's rollout (its fall at the same frame),
+    and they count in the held-out figures and in G's stability term."""
+    from choreo.training.config import PAPER_FALL_WINDOWS
+
+    config = TrainConfig.paper(**{**_TINY, "epochs": 1, "d_warmup_epochs": 0})
+    assert config.fall_windows == PAPER_FALL_WINDOWS == 4 and TrainConfig().fall_windows == 0
+    trainer = Trainer(nao, [clip], tmp_path / "paper", config)
+    for _ in range(config.pretrain_epochs):
+        trainer.pretrain_epoch()
+    _, _, dances = trainer.generate_for_training()
+    whole = trainer.simulator.play_angles(dances[0][None])[0]
+    assert whole.fell  # G after 30 epochs of L_sim alone falls
+    fall = int(np.argmax(whole.fallen))
+    seen, loss_of = [], trainer._generator_loss
+    trainer._generator_loss = lambda outs, windows, valid: (seen.append(len(windows)), loss_of(outs, windows, valid))[1]
+    trainer.adversarial_epoch()
+    trainer.close()
+    assert seen == [config.windows_per_epoch + 4]  # G's stability term reads them too
+    n = 2 * config.windows_per_epoch
+    assert len(trainer.buffer) == n + 4 and trainer.progress.last_falls == [fall]
+    for slot in range(n, n + 4):
+        angles, first = trainer.buffer.angles[slot], int(trainer.buffer.fall[slot])
+        start = fall - first
+        assert 0 <= start and first < trainer.buffer.valid[slot]
+        np.testing.assert_allclose(angles[:trainer.buffer.valid[slot]],
+                                   dances[0][start:start + trainer.buffer.valid[slot]], atol=1e-6)
+
+
 # --- CLI bad input -----------------------------------------------------------------------------
 def test_cli_unknown_robot(tmp_path, capsys):
     assert cli_main(["train", "--robot", "no_such_robot", "--data", str(tmp_path), "--out", str(tmp_path / "o")]) == 2

@@ -16,6 +16,11 @@ from choreo.body.stages import StageConfig
 from choreo.motion.trajectory import FPS
 
 
+PAPER_FALL_WINDOWS = 4
+"""Fall windows (``TrainConfig.fall_windows``) of each fallen whole dance in paper mode, where the whole
+dances fall: there a window played from a stand mostly stands where its dance fell (docs/training.md)."""
+
+
 @dataclass
 class TrainConfig:
     """Hyper-parameters of a training (stored in the training state; a resume keeps them)."""
@@ -74,6 +79,7 @@ class TrainConfig:
     windows_per_epoch: int = 32
     start_fraction: float = 0.25
     hard_fraction: float = 0.35
+    fall_windows: int = 0  # windows cut from each whole dance that fell, around its fall, labelled by its rollout
     buffer_size: int = 768
     human_variant_share: float = 0.0  # share of the variants blended toward p^H (the rest: toward the base)
     d_steps: int = 12
@@ -99,7 +105,7 @@ class TrainConfig:
         paper = dict(amplitude_gate=False, base_search=False, double_support=False, plant_feet=False,
                      balance_filter=False, step_feet=False, reaction_limit=False, body_share_search=False,
                      fall_rollback=False, gate_yields_when_falling=False, fade_in_s=0.0, fade_body=False,
-                     leg_smoothing_s=0.0, leg_limit_fit=False, gate_start_refine_steps=0)
+                     leg_smoothing_s=0.0, leg_limit_fit=False, gate_start_refine_steps=0, fall_windows=PAPER_FALL_WINDOWS)
         return cls(**{**paper, **overrides})
 
     @property

@@ -96,3 +96,14 @@ def fall_labels(fall_frames: torch.Tensor, frames: int) -> torch.Tensor:
     """F_t (B, T) from each dance's first fallen frame (B,) (Eq. 2); ``frames`` or more means it never fell."""
     t = torch.arange(frames, device=fall_frames.device)[None, :]
     return (t >= fall_frames[:, None]).to(torch.float32)
+
+
+@dataclass(frozen=True)
+class GeneratorLoss:
+    """Eq. 9 on one epoch's dances and windows, and what the log reports of it."""
+
+    total: torch.Tensor  # Eq. 9
+    similarity: torch.Tensor  # its L_sim term, on the whole dances
+    stability: torch.Tensor  # its stability term, on the windows through D
+    mse: float  # the MSE to p^H, rad^2
+    bce: float  # the stability term with beta_t = 1 (D's BCE toward "stands")

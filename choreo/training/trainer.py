@@ -11,7 +11,8 @@ Two phases, one epoch at a time, each epoch saved so a training can be resumed e
       dance (the epoch's completion ratios and "stable epoch" flag, Fig. 4-5; stable means they
       stand on the nominal servos and on ``margin_servos`` small servo variants too), plus short windows
       of G's dances (start, random and around the last falls; see :mod:`choreo.training.windows`)
-      and perturbed variants of those windows. Their F_t labels (Eq. 1-2) go into a replay buffer.
+      and perturbed variants of those windows. Their F_t labels (Eq. 1-2) go into a replay buffer,
+      with ``fall_windows`` windows cut from each whole dance that fell, labelled by its rollout.
    c. D takes ``d_steps`` steps of Eq. 10 (BCE) on batches of new and replayed windows.
    d. G takes one step of Eq. 9 (alpha_t = 1, beta_t by Eq. 11) on the whole dances (MSE) and
       the windows (stability term through D). In an epoch whose dances fall, L_sim does not move
@@ -31,7 +32,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,38 +51,17 @@ from choreo.training.config import TrainConfig
 from choreo.training.data import TrainingDance
 from choreo.training.margin import Margin
 from choreo.training.metrics import motion_parts
-from choreo.training.losses import BetaRule, discriminator_loss, generator_loss, mean_similarity, stability_loss
+from choreo.training.losses import (BetaRule, GeneratorLoss, discriminator_loss, generator_loss, mean_similarity,
+                                    stability_loss)
 from choreo.training.networks import Optimizers, build_discriminator, build_generator, default_device, gate_parameters
 from choreo.training.replay import ReplayBuffer
 from choreo.training.report import EpochRecord, training_summary, write_metrics_log, write_plot, write_reliability_plot
 from choreo.training.tensors import DanceTensors
-from choreo.training.windows import WindowBatch, adapt_range, blend_toward, build_windows, perturb, sample_windows
+from choreo.training.windows import (Rollouts, WindowBatch, adapt_range, blend_toward, build_windows, fall_windows, perturb,
+                                     sample_windows)
 
 D_VALIDATION_EPOCHS = 20
 """D's held-out predictions of this many last adversarial epochs make the training's fall-prediction figures."""
-
-
-@dataclass(frozen=True)
-class Rollouts:
-    """What MuJoCo's batch of one epoch showed (N windows, N variants)."""
-
-    completion: list[float]  # completion ratio (0-1) of each training dance
-    song_completion: list[float]  # ... of each stability song
-    stable: bool  # every whole dance and song stood
-    window_fall_rate: float  # share of G's windows that fell
-    slots: np.ndarray  # (2N,) the replay buffer slots of the windows, then the variants
-    motion: dict[str, float]  # the training dances' motion ratio: all joints, legs, rest (metrics.motion_parts)
-
-
-@dataclass(frozen=True)
-class GeneratorLoss:
-    """Eq. 9 on one epoch's dances and windows, and what the log reports of it."""
-
-    total: torch.Tensor  # Eq. 9
-    similarity: torch.Tensor  # its L_sim term, on the whole dances
-    stability: torch.Tensor  # its stability term, on the windows through D
-    mse: float  # the MSE to p^H, rad^2
-    bce: float  # the stability term with beta_t = 1 (D's BCE toward "stands")
 
 
 class Trainer:
@@ -316,10 +295,13 @@ class Trainer:
                                            models=[None] * len(trajs) + [m for _, m in margin])
         clock.lap("simulate")
         rollouts = self._label(batch, results[:len(trajs)], results[len(trajs):])
-        d_accuracy, d_auc = self._held_out(rollouts.slots)  # on the new windows before D learns them
-        d_loss = self._train_discriminator(rollouts.slots)
+        fall_win, fall_valid, fall_slots = self._fall_windows(stab_outs)
+        slots = np.concatenate([rollouts.slots, fall_slots])
+        d_accuracy, d_auc = self._held_out(slots)  # on the new windows before D learns them
+        d_loss = self._train_discriminator(slots)
         clock.lap("discriminator")
-        loss = self._generator_loss(outs, batch)
+        windows, valid = torch.cat([batch.windows, fall_win]), np.concatenate([batch.valid, fall_valid])
+        loss = self._generator_loss(outs, windows, valid)
         if rollouts.stable:
             self.progress.stable_epochs += 1
         self._keep_best(rollouts, loss.mse, trajs[:len(batch.full)])
@@ -362,10 +344,8 @@ class Trainer:
         full_res, win_res = results[:len(batch.full)], results[len(batch.full):]
         progress.last_falls = [None if not r.fell else int(np.argmax(r.fallen)) for r in full_res]
         falls = np.array([int(np.argmax(r.fallen)) if r.fell else frames for r in win_res], dtype=np.int64)
-        all_windows = np.concatenate([batch.angles, batch.variants], axis=0).astype(np.float32)
-        support = None if self.D.support is None else \
-            self.D.support_inputs(torch.from_numpy(all_windows).to(self.device)).detach().cpu().numpy()
-        slots = self.buffer.add(all_windows, np.concatenate([batch.valid, batch.valid]), falls, support)
+        slots = self._store(np.concatenate([batch.angles, batch.variants]), np.concatenate([batch.valid, batch.valid]),
+                            falls)
         stood = falls[len(batch.angles):] >= frames
         progress.leg_scale = adapt_range(progress.leg_scale, stood[batch.kind == 0], 0.02, 1.5)
         progress.blend_share = adapt_range(progress.blend_share, stood[batch.kind == 1], 0.02, 1.0)
@@ -376,11 +356,33 @@ class Trainer:
                         window_fall_rate=float(np.mean(falls[:len(batch.angles)] < frames)), slots=slots,
                         motion=motion_parts(batch.full[:dances], [d.angles for d in self.dances], self.legs))
 
-    def _generator_loss(self, outs: list[torch.Tensor], batch: WindowBatch) -> GeneratorLoss:
-        """Eq. 9: L_sim on the whole dances ``outs``, the stability term through D on the windows."""
-        logits = self.D.logits(batch.windows)
+    def _store(self, windows: np.ndarray, valid: np.ndarray, falls: np.ndarray) -> np.ndarray:
+        """Put ``windows`` (N, F, J) rad, their ``valid`` frames and first fallen frames (N,) into the
+        replay buffer, with D's support features; returns their slots (N,)."""
+        windows = windows.astype(np.float32)
+        support = None if self.D.support is None else \
+            self.D.support_inputs(torch.from_numpy(windows).to(self.device)).detach().cpu().numpy()
+        return self.buffer.add(windows, valid, falls, support)
+
+    def _fall_windows(self, stab_outs: list[torch.Tensor]) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+        """``fall_windows`` windows (N, F, J) of each whole dance that fell in this epoch's rollout
+        (``progress.last_falls``, :func:`choreo.training.windows.fall_windows`), differentiable in
+        ``stab_outs``; their valid frames (N,) and replay buffer slots (N,), labelled by that rollout."""
+        cfg = self.config
+        picked, falls = fall_windows(self.rng, self.progress.last_falls, cfg.fall_windows, cfg.ramp_frames,
+                                     cfg.window_frames)
+        if not picked:
+            empty = stab_outs[0].new_zeros((0, cfg.ramp_frames + cfg.window_frames, self.robot.dof))
+            return empty, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        win, valid = build_windows(stab_outs, picked, self.data.stand, cfg.ramp_frames, cfg.window_frames)
+        return win, valid, self._store(win.detach().cpu().numpy(), valid, falls)
+
+    def _generator_loss(self, outs: list[torch.Tensor], windows: torch.Tensor, valid: np.ndarray) -> GeneratorLoss:
+        """Eq. 9: L_sim on the whole dances ``outs``, the stability term through D on the ``windows``
+        (N, F, J) of them, their ``valid`` (N,) frames."""
+        logits = self.D.logits(windows)
         prob = torch.sigmoid(logits)
-        dance_frames = np.arange(batch.windows.shape[1])[None, :] < batch.valid[:, None]
+        dance_frames = np.arange(windows.shape[1])[None, :] < valid[:, None]
         mask = torch.from_numpy(dance_frames.astype(np.float32)).to(self.device)
         total, sim_loss, stab = generator_loss(outs, self.data.similarity_targets, prob, logits=logits, beta=self.beta,
                                                fall_mask=mask, stability_weight=self.progress.stability_boost)

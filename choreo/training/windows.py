@@ -9,7 +9,10 @@ A window is ``ramp + length`` frames cut from G's output for one dance:
   It starts from a physically consistent state (standing still) rather than from the state the
   full dance would have reached at ``t0``;
 - a *hard* window is a mid (or start) window placed so that a fall seen in the last full-dance
-  simulation lies inside it.
+  simulation lies inside it;
+- a *fall* window (:func:`fall_windows`) is cut from a whole dance that fell, around its fall,
+  with no ramp: the whole dance's own rollout labels it, so its F_t is that fall's, where a hard
+  window played from a stand often stands (the state the dance had reached is what fell).
 
 :func:`perturb` makes variants of a window scaled toward (or away from) G's base pose, and
 :func:`blend_toward` variants moved part of the way toward the human dance, legs and the rest of
@@ -67,11 +70,31 @@ def sample_windows(rng: np.random.Generator, dance_frames: list[int], count: int
     return out
 
 
+def fall_windows(rng: np.random.Generator, falls: list[int | None], count: int, ramp: int,
+                 length: int) -> tuple[list[Window], np.ndarray]:
+    """``count`` *fall* windows of each whole dance that fell (``falls[i]``: its first fallen frame
+    in this epoch's rollout; None: it stood), and where each fall lies in its window (N,) frames.
+
+    A window is the dance's own frames ``[start, start + ramp + length)`` with no ramp (:class:`Window`
+    with ``ramp=False``), placed so that the fall lies ``ramp + u length`` frames in, ``u`` uniform in
+    [0.3, 0.9) (as a hard window's), or earlier for a fall within that of the dance's start.
+    """
+    windows, at = [], []
+    for i, fall in enumerate(falls):
+        for _ in range(count if fall is not None else 0):
+            start = max(0, int(fall) - ramp - int(rng.uniform(0.3, 0.9) * length))  # type: ignore[arg-type]
+            windows.append(Window(i, start, False))
+            at.append(int(fall) - start)  # type: ignore[arg-type]
+    return windows, np.asarray(at, dtype=np.int64)
+
+
 def build_windows(outputs: list[torch.Tensor], windows: list[Window], stand: torch.Tensor, ramp: int,
                   length: int) -> tuple[torch.Tensor, np.ndarray]:
     """Window angles (N, ramp + length, J) (differentiable in ``outputs``) and valid frame counts (N,).
 
-    ``outputs[i]`` (T_i, J) is G's dance for dance ``i``. Short windows are padded with their last frame.
+    ``outputs[i]`` (T_i, J) is G's dance for dance ``i``; a window with a ramp starts at the stand
+    pose, one without is the dance's frames from ``start`` on. Short windows are padded with their
+    last frame.
     """
     total = ramp + length
     w = torch.as_tensor(smoothstep_weights(ramp), dtype=stand.dtype, device=stand.device)[:, None]
@@ -84,7 +107,7 @@ def build_windows(outputs: list[torch.Tensor], windows: list[Window], stand: tor
             body = dance[win.start:win.start + length]
             seq = torch.cat([lead, body], dim=0)
         else:
-            seq = dance[:total]
+            seq = dance[win.start:win.start + total]
         n = seq.shape[0]
         if n < total:
             seq = torch.cat([seq, seq[-1:].expand(total - n, -1)], dim=0)
@@ -160,3 +183,15 @@ class WindowBatch:
         trajs += [Trajectory.from_fps(joint_names, w[:n]) for w, n in zip(self.angles, self.valid)]
         trajs += [Trajectory.from_fps(joint_names, w[:n]) for w, n in zip(self.variants, self.valid)]
         return trajs
+
+
+@dataclass(frozen=True)
+class Rollouts:
+    """What MuJoCo's batch of one epoch showed (N windows, N variants)."""
+
+    completion: list[float]  # completion ratio (0-1) of each training dance
+    song_completion: list[float]  # ... of each stability song
+    stable: bool  # every whole dance and song stood
+    window_fall_rate: float  # share of G's windows that fell
+    slots: np.ndarray  # (2N,) the replay buffer slots of the windows, then the variants
+    motion: dict[str, float]  # the training dances' motion ratio: all joints, legs, rest (metrics.motion_parts)
