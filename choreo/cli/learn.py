@@ -118,7 +118,8 @@ def train_command(
                                               "SECONDS, in the same way (docs/training.md; a new training only)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
     force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
-    seed: int = typer.Option(0, "--seed", help="Random seed (the same seed gives the same model)."),
+    seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives the same model with --time-limit 0 "
+                                               "(a time limit makes fewer epochs on a slower machine)."),
     threads: int | None = typer.Option(None, "--threads", min=1, help="MuJoCo threads (default: all cores)."),
     time_limit: float | None = typer.Option(None, "--time-limit", min=0,
                                             help="Minutes of training (default 45; 0: none). It stops between "
