@@ -57,8 +57,8 @@ from choreo.training.networks import Optimizers, build_discriminator, build_gene
 from choreo.training.replay import ReplayBuffer
 from choreo.training.report import EpochRecord, training_summary, write_metrics_log, write_plot, write_reliability_plot
 from choreo.training.tensors import DanceTensors
-from choreo.training.windows import (Rollouts, WindowBatch, adapt_range, blend_toward, build_windows, fall_windows, perturb,
-                                     sample_windows)
+from choreo.training.windows import (Rollouts, WindowBatch, adapt_range, blend_toward, build_windows, fall_windows,
+                                     perturb, sample_windows)
 
 D_VALIDATION_EPOCHS = 20
 """D's held-out predictions of this many last adversarial epochs make the training's fall-prediction figures."""
