@@ -105,7 +105,8 @@ class TrainConfig:
         paper = dict(amplitude_gate=False, base_search=False, double_support=False, plant_feet=False,
                      balance_filter=False, step_feet=False, reaction_limit=False, body_share_search=False,
                      fall_rollback=False, gate_yields_when_falling=False, fade_in_s=0.0, fade_body=False,
-                     leg_smoothing_s=0.0, leg_limit_fit=False, gate_start_refine_steps=0, fall_windows=PAPER_FALL_WINDOWS)
+                     leg_smoothing_s=0.0, leg_limit_fit=False, gate_start_refine_steps=0,
+                     fall_windows=PAPER_FALL_WINDOWS)
         return cls(**{**paper, **overrides})
 
     @property
