@@ -26,8 +26,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("CHOREO_SHARED", ROOT.parent / "shared"))
 TANG = SHARED / "reference" / "dance" / "tang2018"
-RAMP, LENGTH = 100, 400  # frames at 100 fps: the training's 1 s ramp and 4 s window
-PLACES = (0.3, 0.5, 0.7, 0.9)  # where the fall lies in each hard window, as a share of LENGTH
+PLACES = (0.3, 0.5, 0.7, 0.9)  # where the fall lies in each hard window, as a share of the window length
 
 
 def main() -> None:
@@ -43,11 +42,13 @@ def main() -> None:
     from choreo.motion.simulation import Simulator
     from choreo.motion.trajectory import Trajectory
     from choreo.robot import load_robot
+    from choreo.training.config import TrainConfig
     from choreo.training.data import load_many
     from choreo.training.windows import Window, build_windows
 
     quiet_libraries()
     torch.set_num_threads(1)
+    ramp, length = TrainConfig().ramp_frames, TrainConfig().window_frames  # the training's 1 s ramp, 4 s window
     robot = load_robot(args.robot)
     model = load_model(args.checkpoint, robot)
     g = model.generator("dancehat")
@@ -61,10 +62,10 @@ def main() -> None:
                 rows.append({"song": song, "fall_s": None, "windows": []})
                 continue
             fall = int(np.argmax(whole.fallen))
-            picked = [Window(0, max(RAMP, fall - int(u * LENGTH)), True) for u in PLACES]
-            win, valid = build_windows([torch.from_numpy(angles)], picked, stand, RAMP, LENGTH)
+            picked = [Window(0, max(ramp, fall - int(u * length)), True) for u in PLACES]
+            win, valid = build_windows([torch.from_numpy(angles)], picked, stand, ramp, length)
             results = sim.play_many([Trajectory.from_fps(robot.joint_names, w[:n]) for w, n in zip(win.numpy(), valid)])
-            windows = [None if not r.fell else round((int(np.argmax(r.fallen)) - RAMP + w.start - fall) / 100, 2)
+            windows = [None if not r.fell else round((int(np.argmax(r.fallen)) - ramp + w.start - fall) / 100, 2)
                        for r, w in zip(results, picked)]
             stood, played = stood + sum(x is None for x in windows), played + len(windows)
             rows.append({"song": song, "fall_s": fall / 100, "windows": windows})

@@ -84,7 +84,7 @@ def changed(robot: Robot, base: Trajectory, weights: np.ndarray, joints: np.ndar
     its change begins."""
     safe = make_safe(attenuate(robot, base, weights, joints))
     touched = np.flatnonzero(weights > 0)
-    if touched.size == 0 or safe.times.shape != base.times.shape or not np.array_equal(safe.times, base.times):
+    if touched.size == 0 or not np.array_equal(safe.times, base.times):
         return safe
     keep = int(np.searchsorted(base.times, base.times[touched[0]] - SPLICE_S))
     if keep == 0 or np.abs(safe.angles[keep] - base.angles[keep]).max() >= SPLICE_JUMP_RAD:
