@@ -214,6 +214,34 @@ def test_an_ensemble_led_by_the_member_a_dance_fell_on_finds_the_same_worst_memb
         [m.result.simulated_s for m in full.members]
 
 
+def test_an_ensemble_resumed_from_an_earlier_play_gives_every_member_a_fresh_plays_result(nao):
+    """``resume``: each member (its own latency and scene) starts from the earlier play's states where
+    its controls are still the same; the results are those of a fresh play. ``first_fall``: every
+    member stops after the chunk of the first fall, which is the full play's worst."""
+    variants = [v for v in servo_ensemble(nao, random_members=1) if v.name in ("nominal", "sluggish corner",
+                                                                               "HULKs dynamics, choreo torque", "random 1")]
+    ensemble = ServoEnsemble(nao, variants)
+    still = _stand(nao, 5.0)
+    bow = _bow(nao, 1.0)
+    angles = still.angles.copy()
+    angles[200:500] += bow.angles - nao.stand_pose  # the bow from 2 s on
+    angles[500] = angles[499]
+    late_bow = Trajectory(nao.joint_names, still.times, angles)
+    with Simulator(nao, nthread=2) as sim:
+        base = ensemble.play(sim, still, keep=True)
+        fresh = ensemble.play(sim, late_bow)
+        resumed = ensemble.play(sim, late_bow, resume=[base], keep=True)
+        first = ensemble.play(sim, late_bow, first_fall=True)
+    assert base.passed and not fresh.passed
+    assert [m.result.fall_time_s for m in resumed.members] == [m.result.fall_time_s for m in fresh.members]
+    assert [m.result.fall_reason for m in resumed.members] == [m.result.fall_reason for m in fresh.members]
+    assert all(m.result.snapshots.digests[:2] == b.result.snapshots.digests[:2]
+               for m, b in zip(resumed.members, base.members))
+    assert first.partial and first.worst.variant.name == fresh.worst.variant.name
+    assert first.worst.result.fall_time_s == fresh.worst.result.fall_time_s
+    assert max(m.result.simulated_s for m in first.members) < max(m.result.simulated_s for m in fresh.members)
+
+
 @pytest.mark.slow
 def test_a_dance_that_falls_on_hulks_servos_is_repaired_never_exported_as_verified(nao, tmp_path):
     """The demo song on the shipped NAO model: checked on choreo's servos alone it is exported as

@@ -16,6 +16,7 @@ servo model only (faster). The file's metadata records the members and how each 
 from __future__ import annotations
 
 import os
+from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -93,6 +94,10 @@ DANCE_RANDOM_MEMBERS = 1
 weak torque and, on NAO, the two HULKs-based models)."""
 
 
+RESUME_PLAYS = 4
+"""Plays of the ensemble a verification may resume from (:mod:`choreo.motion.snapshots`): a repair's
+candidate changes the dance it was made from, which was one of the last few played."""
+
 DANCE_PERTURBED_COPIES = 2
 """Perturbed copies of the robot in :func:`dance_ensemble` (:func:`choreo.motion.robustness.robust_members`:
 friction, link masses, a torso payload, kp, damping and latency drawn in the robustness metric's ranges)."""
@@ -112,8 +117,11 @@ class _Judge:
 
     After a verdict that fell, the next dance (a repair's candidate) is played first on the member
     it fell on, and the others only until that member's fall if it falls again
-    (:meth:`ServoEnsemble.play`'s ``lead``): a round that still falls costs the time to its fall.
-    :meth:`settle` plays a verdict cut short that way in full."""
+    (:meth:`ServoEnsemble.play`'s ``lead``): a round that still falls costs the time to its fall. A
+    play without a lead stops every member after the chunk in which the first falls. Each member
+    resumes from the states of the last :data:`RESUME_PLAYS` plays where its controls are the same
+    as theirs (:mod:`choreo.motion.snapshots`): a candidate changed from some time on replays only
+    from there. :meth:`settle` plays a verdict cut short in full."""
 
     def __init__(self, robot: Robot, mode: str) -> None:
         if mode not in VERIFY_MODES:
@@ -124,12 +132,15 @@ class _Judge:
         self.robot = robot
         self._played: dict[int, tuple[EnsembleResult, Trajectory]] = {}  # id of each verdict -> its play
         self._lead: int | None = None  # the member the last verdict fell on
+        self._recent: deque[EnsembleResult] = deque(maxlen=RESUME_PLAYS)  # the last plays, newest first
 
     def play(self, trajectory: Trajectory, progress: Any = None) -> SimulationResult:
         """The verdict on ``trajectory``: its simulation, or the worst member's."""
         if self.ensemble is None:
             return self.simulator.play(trajectory, progress=progress)
-        played = self.ensemble.play(self.simulator, trajectory, progress, lead=self._lead)
+        played = self.ensemble.play(self.simulator, trajectory, progress, lead=self._lead, first_fall=True,
+                                    resume=tuple(self._recent), keep=True)
+        self._recent.appendleft(played)
         worst = played.worst
         self._lead = self.ensemble.variants.index(worst.variant) if worst.result.fell else None
         self._played[id(worst.result)] = (played, trajectory)

@@ -23,6 +23,7 @@ Everything works for any robot: the figures are scaled from the robot's own comp
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -325,8 +326,8 @@ class ServoEnsemble:
         trajs = [delayed(t, v.latency_s) for v in self.variants for t in trajectories]
         return trajs, [m for m in self.models for _ in trajectories]
 
-    def play(self, simulator: Simulator, trajectory: Trajectory,
-             progress: Any = None, lead: int | None = None) -> EnsembleResult:
+    def play(self, simulator: Simulator, trajectory: Trajectory, progress: Any = None, lead: int | None = None,
+             first_fall: bool = False, resume: Sequence[EnsembleResult] = (), keep: bool = False) -> EnsembleResult:
         """Play ``trajectory`` (its columns in any order) on every member; ``progress`` as
         :meth:`Simulator.play_many`'s.
 
@@ -334,17 +335,23 @@ class ServoEnsemble:
         in a repair). If the robot falls on it, the others are played only until that fall
         (``until_s``): the earliest fall is found as in a full play, at the cost of the time up to
         it, and the result is ``partial`` (the others' results end there; a divergence after the
-        lead's fall is not seen). If it stands, the others are played in full."""
+        lead's fall is not seen). If it stands, the others are played in full. ``first_fall``
+        (without a lead): every member stops after the chunk in which the first falls (``partial``
+        too). ``keep`` and ``resume``: each member's snapshots kept, and those of the ``resume``
+        results (plays of this ensemble) to start from (:meth:`Simulator.play_many`)."""
         self.robot.check_joint_names(trajectory.joint_names)
         trajs, models = self.plays([trajectory])
+        starts = [[s for r in resume if (s := r.members[i].result.snapshots) is not None] for i in range(len(trajs))]
         if lead is None or len(trajs) < 2:
-            results = simulator.play_many(trajs, progress=progress, models=models)
-            return EnsembleResult(tuple(MemberResult(v, r) for v, r in zip(self.variants, results)))
-        first = simulator.play_many([trajs[lead]], models=[models[lead]])[0]
+            results = simulator.play_many(trajs, progress=progress, models=models, stop_batch_at_fall=first_fall,
+                                          resume=starts, keep=keep)
+            return EnsembleResult(tuple(MemberResult(v, r) for v, r in zip(self.variants, results)),
+                                  partial=first_fall and any(r.fell for r in results))
+        first = simulator.play_many([trajs[lead]], models=[models[lead]], resume=[starts[lead]], keep=keep)[0]
         rest = [i for i in range(len(trajs)) if i != lead]
         until = None if not first.fell else first.fall_time_s + simulator.control_period
-        others = simulator.play_many([trajs[i] for i in rest], progress=progress,
-                                     models=[models[i] for i in rest], until_s=until)
+        others = simulator.play_many([trajs[i] for i in rest], progress=progress, models=[models[i] for i in rest],
+                                     until_s=until, resume=[starts[i] for i in rest], keep=keep)
         results = dict(zip(rest, others)) | {lead: first}
         return EnsembleResult(tuple(MemberResult(v, results[i]) for i, v in enumerate(self.variants)),
                               partial=first.fell)

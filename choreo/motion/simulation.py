@@ -35,6 +35,7 @@ from mujoco import rollout as mj_rollout
 
 from choreo.logs import route_mujoco_messages
 from choreo.motion.divergence import MAX_VALUE, Divergence, bad
+from choreo.motion.snapshots import Snapshots, best_resume, chunk_digest
 from choreo.motion.trajectory import FPS, Trajectory
 from choreo.robot.model import Robot
 
@@ -86,6 +87,7 @@ class SimulationResult:
     extra: dict[str, Any] = field(default_factory=dict)
     instability: str | None = None
     unstable_time_s: float | None = None
+    snapshots: Snapshots | None = field(default=None, repr=False, compare=False)  # kept if asked (play_many)
 
     @property
     def fell(self) -> bool:
@@ -282,7 +284,8 @@ class Simulator:
     def play_many(self, trajectories: list[Trajectory], stop_at_fall: bool = True,
                   progress: SimulationProgress | None = None,
                   models: Sequence[mujoco.MjModel | None] | None = None,
-                  stop_batch_at_fall: bool = False, until_s: float | None = None) -> list[SimulationResult]:
+                  stop_batch_at_fall: bool = False, until_s: float | None = None,
+                  resume: Sequence[Sequence[Snapshots]] | None = None, keep: bool = False) -> list[SimulationResult]:
         """Play several dances of possibly different lengths together.
 
         ``progress(done_s, total_s)`` is called after each chunk with the simulated time of the
@@ -294,15 +297,20 @@ class Simulator:
         every dance stands (:meth:`all_stand`); the earliest fall is among the results, and a dance
         cut short shows it in its ``simulated_s`` (below its duration, no fall). ``until_s``: no dance
         is played past this time (s; rounded up to a control period): a fall before it is found as in
-        a full play, a dance that stands until then is cut short in the same way.
+        a full play, a dance that stands until then is cut short in the same way. ``keep``: each
+        result holds its rollout's :class:`~choreo.motion.snapshots.Snapshots`; ``resume``: per dance,
+        snapshots of earlier plays (on the same scenes) it may start from where its controls are
+        still the same as theirs, bit for bit (the results are the same as a fresh play's).
         """
         ordered = [t.reorder(self.robot.joint_names) for t in trajectories]
         if models is not None and len(models) != len(ordered):
             raise ValueError(f"{len(models)} models for {len(ordered)} dances")
         scenes = [self.model if m is None else _same_layout(self.robot.mj_model, m)
                   for m in (models if models is not None else [None] * len(ordered))]
-        outcomes = self._run(ordered, stop_at_fall, progress, scenes, stop_batch_at_fall, until_s)
-        return [self._result(traj, out) for traj, out in zip(ordered, outcomes)]
+        if resume is not None and len(resume) != len(ordered):
+            raise ValueError(f"{len(resume)} resume lists for {len(ordered)} dances")
+        outcomes, kept = self._run(ordered, stop_at_fall, progress, scenes, stop_batch_at_fall, until_s, resume, keep)
+        return [self._result(traj, out, snaps) for traj, out, snaps in zip(ordered, outcomes, kept)]
 
     def all_stand(self, trajectories: list[Trajectory],
                   models: Sequence[mujoco.MjModel | None] | None = None) -> bool:
@@ -318,7 +326,7 @@ class Simulator:
         return self.play_many(trajs, stop_at_fall=stop_at_fall)
 
     # ------------------------------------------------------------------------------------------
-    def _result(self, traj: Trajectory, out: _Outcome) -> SimulationResult:
+    def _result(self, traj: Trajectory, out: _Outcome, snapshots: Snapshots | None = None) -> SimulationResult:
         """The :class:`SimulationResult` of one rollout's events; events after the dance's end are dropped."""
         fell = self._fell_within(traj, out)
         fall_time, reason = (out.fall_step * self.timestep, out.reason) if fell else (None, None)
@@ -331,6 +339,7 @@ class Simulator:
             times=traj.times, fallen=fallen, fall_time_s=fall_time, duration_s=traj.duration_s,
             fall_reason=reason, violations=limit_violations(self.robot, traj),
             simulated_s=out.done_ticks * self.control_period, instability=instability, unstable_time_s=unstable_time,
+            snapshots=snapshots,
         )
 
     def _controls(self, traj: Trajectory, first_tick: int, nticks: int) -> np.ndarray:
@@ -358,48 +367,81 @@ class Simulator:
         return out.fall_step is not None and out.fall_step * self.timestep <= traj.duration_s
 
     def _run(self, trajs: list[Trajectory], stop_at_fall: bool, progress: SimulationProgress | None,
-             scenes: list[mujoco.MjModel], stop_batch: bool = False, until_s: float | None = None) -> list[_Outcome]:
-        m = self.model
+             scenes: list[mujoco.MjModel], stop_batch: bool = False, until_s: float | None = None,
+             resume: Sequence[Sequence[Snapshots]] | None = None,
+             keep: bool = False) -> tuple[list[_Outcome], list[Snapshots | None]]:
         total_ticks = [max(1, math.ceil(t.duration_s / self.control_period - 1e-9)) for t in trajs]
         cap = math.inf if until_s is None else max(1, math.ceil(until_s / self.control_period - 1e-9))
         last_ticks = [min(total, cap) for total in total_ticks]  # where each rollout stops at the latest
         states, outcomes = self._start(trajs)
         chunk_ticks = max(1, round(CHUNK_S / self.control_period))
+        kept: list[Snapshots | None] = [Snapshots(s, chunk_ticks, [states[i].copy()]) if keep else None
+                                        for i, s in enumerate(scenes)]
+        at = np.zeros(len(trajs), dtype=np.int64)  # each rollout's next control tick
         active = [i for i, out in enumerate(outcomes) if out.fall_step is None]
+        if resume is not None:
+            for i in active:
+                at[i] = self._resume(trajs[i], scenes[i], states, i, outcomes[i], resume[i], kept, chunk_ticks,
+                                     last_ticks[i])
         if stop_batch and any(self._fell_within(t, o) for t, o in zip(trajs, outcomes)):
             active = []
-        tick = 0
         while active:
             steps = chunk_ticks * self.substeps
-            ctrl = np.zeros((len(active), steps, m.nu))
-            for row, i in enumerate(active):
-                ticks = min(chunk_ticks, last_ticks[i] - tick)
-                c = self._controls(trajs[i], tick, chunk_ticks)
+            ctrl = np.zeros((len(active), steps, self.model.nu))
+            played = [min(chunk_ticks, last_ticks[i] - int(at[i])) for i in active]
+            digests: list[bytes | None] = []
+            for row, (i, ticks) in enumerate(zip(active, played)):
+                c = self._controls(trajs[i], int(at[i]), chunk_ticks)
+                digests.append(chunk_digest(c[:ticks]) if kept[i] is not None else None)
                 if ticks < chunk_ticks:
                     c[ticks:] = c[max(0, ticks - 1)]
                 ctrl[row] = np.repeat(c, self.substeps, axis=0)
             state, sensor = self._rollout([scenes[i] for i in active], states[active], ctrl)
             next_active = []
-            for row, i in enumerate(active):
-                ticks = min(chunk_ticks, last_ticks[i] - tick)
-                nvalid = ticks * self.substeps
+            for row, (i, ticks) in enumerate(zip(active, played)):
+                tick, nvalid = int(at[i]), ticks * self.substeps
                 self._judge(outcomes[i], trajs[i], states[i], state[row, :nvalid], sensor[row, :nvalid],
                             ctrl[row, :nvalid], tick, stop_at_fall, more=tick + ticks < total_ticks[i],
                             scene=scenes[i])
                 outcomes[i].done_ticks = tick + ticks
                 states[i] = state[row, nvalid - 1]
-                if tick + ticks < last_ticks[i] and outcomes[i].unstable_step is None \
+                at[i] = tick + ticks
+                clean = outcomes[i].fall_step is None and outcomes[i].unstable_step is None
+                if kept[i] is not None and len(kept[i].states) == len(kept[i].digests) + 1:
+                    kept[i].record(digests[row], states[i] if clean else None)
+                if at[i] < last_ticks[i] and outcomes[i].unstable_step is None \
                         and not (stop_at_fall and outcomes[i].fall_step is not None):
                     next_active.append(i)
             if stop_batch and any(self._fell_within(trajs[i], outcomes[i]) for i in active):
                 next_active = []
             active = next_active
-            tick += chunk_ticks
             if progress is not None:
-                progress(min(tick, max(total_ticks)) * self.control_period, max(total_ticks) * self.control_period)
-        if progress is not None and tick < max(total_ticks):  # the batch fell before its end
+                done = min(int(at.max()), max(total_ticks))
+                progress(done * self.control_period, max(total_ticks) * self.control_period)
+        if progress is not None and int(at.max(initial=0)) < max(total_ticks):  # the batch fell before its end
             progress(max(total_ticks) * self.control_period, max(total_ticks) * self.control_period)
-        return outcomes
+        return outcomes, kept
+
+    def _resume(self, traj: Trajectory, scene: mujoco.MjModel, states: np.ndarray, i: int, out: _Outcome,
+                candidates: Sequence[Snapshots], kept: list[Snapshots | None], chunk_ticks: int,
+                last_tick: int) -> int:
+        """Start rollout ``i`` from the latest state of ``candidates`` it shares its controls up to
+        (:func:`choreo.motion.snapshots.best_resume`): sets ``states[i]``, ``out`` and ``kept[i]``;
+        returns the control tick it resumes at (0: from the floor)."""
+
+        def digest_of(k: int) -> bytes | None:
+            if (k + 1) * chunk_ticks > last_tick:
+                return None
+            return chunk_digest(self._controls(traj, k * chunk_ticks, chunk_ticks))
+
+        snaps, chunks = best_resume(candidates, scene, chunk_ticks, states[i], digest_of)
+        if snaps is None:
+            return 0
+        states[i] = snaps.states[chunks]
+        out.done_ticks = chunks * chunk_ticks
+        if kept[i] is not None:
+            kept[i] = snaps.prefix(chunks)
+        return chunks * chunk_ticks
 
     def _judge(self, out: _Outcome, traj: Trajectory, start: np.ndarray, state: np.ndarray, sensor: np.ndarray,
                ctrl: np.ndarray, tick: int, stop_at_fall: bool, more: bool, scene: mujoco.MjModel) -> None:
