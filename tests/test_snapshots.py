@@ -64,3 +64,15 @@ def test_snapshots_match_only_on_their_scene_and_start(tiny_robot):
     one_bit = np.zeros((2, 3))
     one_bit[1, 2] = 5e-324  # the smallest subnormal: one bit set
     assert chunk_digest(one_bit) != chunk_digest(np.zeros((2, 3))) == chunk_digest(np.zeros((2, 3)))
+
+
+def test_a_batch_stopped_at_its_first_fall_still_finds_the_earliest_when_some_rollouts_resumed_ahead(tiny_robot):
+    base, late_fall = _sway(tiny_robot, 6.0), _sway(tiny_robot, 6.0, snap_at_s=4.2)
+    early_fall = _sway(tiny_robot, 6.0, snap_at_s=1.5)
+    early_fall = Trajectory(early_fall.joint_names, early_fall.times, early_fall.angles + 1e-3)  # differs from 0 s on
+    with Simulator(tiny_robot, nthread=1) as sim:
+        kept = sim.play_many([base], keep=True)[0].snapshots
+        late, early = sim.play_many([late_fall, early_fall], resume=[[kept], [kept]], stop_batch_at_fall=True)
+        alone = sim.play_many([early_fall])[0]
+    assert late.fell and late.fall_time_s > 4.2  # resumed at 4 s: it falls in the batch's first chunk
+    assert early.fell and early.fall_time_s == alone.fall_time_s  # played from the floor to its own, earlier fall

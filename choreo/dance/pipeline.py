@@ -134,11 +134,12 @@ class _Judge:
         self._lead: int | None = None  # the member the last verdict fell on
         self._recent: deque[EnsembleResult] = deque(maxlen=RESUME_PLAYS)  # the last plays, newest first
 
-    def play(self, trajectory: Trajectory, progress: Any = None) -> SimulationResult:
-        """The verdict on ``trajectory``: its simulation, or the worst member's."""
+    def play(self, trajectory: Trajectory, progress: Any = None, first_fall: bool = True) -> SimulationResult:
+        """The verdict on ``trajectory``: its simulation, or the worst member's (with ``first_fall``
+        and no lead, the members stop after the chunk of the first fall)."""
         if self.ensemble is None:
             return self.simulator.play(trajectory, progress=progress)
-        played = self.ensemble.play(self.simulator, trajectory, progress, lead=self._lead, first_fall=True,
+        played = self.ensemble.play(self.simulator, trajectory, progress, lead=self._lead, first_fall=first_fall,
                                     resume=tuple(self._recent), keep=True)
         self._recent.appendleft(played)
         worst = played.worst
@@ -153,7 +154,7 @@ class _Judge:
         if played is None or not played[0].partial:
             return verdict
         self._lead = None
-        return self.play(played[1])
+        return self.play(played[1], first_fall=False)
 
     def worst(self, verdict: SimulationResult) -> str:
         """The servo model a fallen ``verdict`` (one :meth:`play` returned) fell on ('' for the nominal check)."""

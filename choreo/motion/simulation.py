@@ -412,7 +412,7 @@ class Simulator:
                 if at[i] < last_ticks[i] and outcomes[i].unstable_step is None \
                         and not (stop_at_fall and outcomes[i].fall_step is not None):
                     next_active.append(i)
-            if stop_batch and any(self._fell_within(trajs[i], outcomes[i]) for i in active):
+            if stop_batch and self._first_fall_found(trajs, outcomes, active, next_active, at):
                 next_active = []
             active = next_active
             if progress is not None:
@@ -421,6 +421,16 @@ class Simulator:
         if progress is not None and int(at.max(initial=0)) < max(total_ticks):  # the batch fell before its end
             progress(max(total_ticks) * self.control_period, max(total_ticks) * self.control_period)
         return outcomes, kept
+
+    def _first_fall_found(self, trajs: list[Trajectory], outcomes: list[_Outcome], played: list[int],
+                          active: list[int], at: np.ndarray) -> bool:
+        """Whether a rollout of ``played`` fell (or diverged) within its dance, and every rollout
+        still ``active`` has been played past the earliest such fall: no earlier one can come (rollouts
+        resumed from snapshots may be ahead of the others)."""
+        falls = [outcomes[i].fall_step for i in played if self._fell_within(trajs[i], outcomes[i])]
+        if not falls:
+            return False
+        return all(int(at[i]) * self.substeps >= min(falls) for i in active)
 
     def _resume(self, traj: Trajectory, scene: mujoco.MjModel, states: np.ndarray, i: int, out: _Outcome,
                 candidates: Sequence[Snapshots], kept: list[Snapshots | None], chunk_ticks: int,
