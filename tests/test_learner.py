@@ -556,6 +556,30 @@ def test_stability_songs_are_simulated_but_not_imitated(nao, clip, tmp_path):
         Trainer(nao, [clip], tmp_path / "both", _tiny_config(stability_tempos=(1.1,), human_variant_share=0.5))
 
 
+def test_judged_as_exported_mujoco_and_d_see_the_dance_inside_the_speed_bounds_and_l_sim_does_not(nao, clip,
+                                                                                                tmp_path):
+    """``judge_as_exported``: the whole dances MuJoCo plays and D's windows are the staged dances
+    through ``limit_dynamics`` (what ``choreo dance`` exports, less the ramps); L_sim's dances are not."""
+    from choreo.motion.safety import SafetyLimits, limit_dynamics
+
+    cfg = _tiny_config(pretrain_epochs=1, epochs=1, base_fractions=(0.5,), judge_as_exported=True)
+    trainer = Trainer(nao, [clip], tmp_path, cfg)
+    plain = Trainer(nao, [clip], tmp_path / "plain", _tiny_config(pretrain_epochs=1, epochs=1, base_fractions=(0.5,)))
+    trainer.G.load_state_dict(plain.G.state_dict())
+    with torch.no_grad():
+        outs, stab_outs, dances = trainer.generate_for_training()
+        plain_outs, _, plain_dances = plain.generate_for_training()
+    trainer.close()
+    plain.close()
+    staged = plain_dances[0]
+    bound = SafetyLimits.for_robot(nao).velocity * (1 + 1e-9)
+    assert (np.abs(np.diff(staged, axis=0)) * 100 > bound).any()  # the clip's dance is faster than the bounds
+    assert np.array_equal(dances[0], limit_dynamics(nao, staged))
+    assert (np.abs(np.diff(dances[0], axis=0)) * 100 <= bound + 1e-9).all()
+    assert np.allclose(stab_outs[0].numpy(), dances[0], atol=1e-5)  # D's windows are cut from these
+    assert torch.equal(outs[0], plain_outs[0])  # L_sim: G's dance through the stages, not the limits
+
+
 def test_a_training_songs_tail_is_its_music_after_the_dance(nao, clip, tmp_path):
     """``stability_tail_s``: the clip's own song from 1 s after the clip's last frame, 3 s of it, is
     a stability song (the music of the training genre that G does not imitate); where the song's file

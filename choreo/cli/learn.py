@@ -116,6 +116,10 @@ def train_command(
     stability_tail: float = typer.Option(0.0, "--stability-tail", min=0, metavar="SECONDS",
                                          help="Also dance each training song's music after its dance, up to "
                                               "SECONDS, in the same way (docs/training.md; a new training only)."),
+    judge_exported: bool = typer.Option(False, "--judge-exported",
+                                        help="MuJoCo and D judge G's dances inside make_safe's speed and acceleration "
+                                             "bounds, as choreo dance exports them (docs/training.md; a new training "
+                                             "only)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the training saved in the checkpoint folder."),
     force: bool = typer.Option(False, "--force", help="Start over even if the folder holds a training."),
     seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives the same model with --time-limit 0 "
@@ -148,7 +152,7 @@ def train_command(
     make = TrainConfig.paper if stages == "none" else TrainConfig
     music = tuple(str(p.resolve()) for p in stability_music or ())
     config = make(seed=seed, leg_target_smoothing=smooth_leg_targets, step_feet=step_feet, stability_music=music,
-                  stability_tail_s=stability_tail, **{k: v for k, v in options.items() if v is not None})
+                  stability_tail_s=stability_tail, judge_as_exported=judge_exported, **{k: v for k, v in options.items() if v is not None})
     trainer = Trainer(bot, dances, folder, config=config, resume=resume, epochs=epochs, threads=threads,
                       time_limit_s=None if time_limit is None else 60.0 * time_limit)
     start = trainer.progress

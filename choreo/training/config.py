@@ -68,6 +68,7 @@ class TrainConfig:
     stability_music: tuple[str, ...] = ()  # audio files G also dances: stability songs without a dancer
     stability_music_s: float = 60.0  # each of those cut to its first this many s (0: whole)
     stability_tail_s: float = 0.0  # each training song's music after its dance, up to this many s, danced too
+    judge_as_exported: bool = False  # MuJoCo and D see the dances inside make_safe's speed and acceleration bounds
     leg_target_smoothing: bool = False  # L_sim's leg targets are p^H low-passed by G's leg filter
     leg_limit_fit: bool = True  # each frame's leg deviation scaled into the limits, not clipped joint by joint
     balance_filter: bool = True  # G's dances pass choreo.body.balance.BalanceFilter (ZMP kept under the feet)

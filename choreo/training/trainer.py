@@ -11,8 +11,9 @@ Two phases, one epoch at a time, each epoch saved so a training can be resumed e
       dance (the epoch's completion ratios and "stable epoch" flag, Fig. 4-5; stable means they
       stand on the nominal servos and on ``margin_servos`` small servo variants too), plus short windows
       of G's dances (start, random and around the last falls; see :mod:`choreo.training.windows`)
-      and perturbed variants of those windows. Their F_t labels (Eq. 1-2) go into a replay buffer,
-      with ``fall_windows`` windows cut from each whole dance that fell, labelled by its rollout.
+      and perturbed variants of those windows (``judge_as_exported``: all inside ``make_safe``'s bounds).
+      Their F_t labels (Eq. 1-2) go into a replay buffer, with ``fall_windows`` windows cut from each
+      whole dance that fell, labelled by its rollout.
    c. D takes ``d_steps`` steps of Eq. 10 (BCE) on batches of new and replayed windows.
    d. G takes one step of Eq. 9 (alpha_t = 1, beta_t by Eq. 11) on the whole dances (MSE) and
       the windows (stability term through D). In an epoch whose dances fall, L_sim does not move
@@ -42,6 +43,7 @@ from choreo.body.stages import build_stages
 from choreo.body.support import leg_mask, support_projector
 from choreo.errors import ChoreoError
 from choreo.model import checkpoint as ckpt
+from choreo.motion.safety import limit_dynamics
 from choreo.motion.simulation import Simulator
 from choreo.motion.trajectory import Trajectory
 from choreo.robot.model import Robot
@@ -67,12 +69,10 @@ D_VALIDATION_EPOCHS = 20
 class Trainer:
     """Trains G and D for one robot on a list of dances; writes checkpoints to ``out_dir``.
 
-    Its parts: ``config``; ``G``, ``D`` and their optimizers ``opt``; the dances as tensors
-    ``data``; the replay ``buffer``; numpy's ``rng``; ``progress`` (the loop's counters and
-    bookkeeping, :class:`choreo.training.state.Progress`); the robot's ``stand`` and ``base``
-    poses (J,) rad, its leg joints ``legs`` (J,) bool, and the stages after G (``stages``, built
-    as ``stabilizer``).
-    """
+    Its parts: ``config``; ``G``, ``D`` and their optimizers ``opt``; the dances as tensors ``data``; the
+    replay ``buffer``; numpy's ``rng``; ``progress`` (the loop's counters, :class:`choreo.training.state.Progress`);
+    the ``stand`` and ``base`` poses (J,) rad, the leg joints ``legs`` (J,) bool, the stages after G
+    (``stages``, built as ``stabilizer``)."""
 
     def __init__(self, robot: Robot, dances: list[TrainingDance], out_dir: Path, config: TrainConfig | None = None,
                  device: torch.device | str | None = None, resume: bool = False, epochs: int | None = None,
@@ -122,8 +122,7 @@ class Trainer:
         progress = self.progress
         progress.base_fraction, progress.body_share, progress.leg_margin = choice.fraction, choice.body_share, \
             choice.leg_margin
-        progress.start_note = choice.note
-        progress.limit_reaction = choice.limit_reaction
+        progress.start_note, progress.limit_reaction = choice.note, choice.limit_reaction
         progress.elapsed_s += time.perf_counter() - begin  # the search is part of the training's time
         self.G.set_base_pose(choice.base)
         if self.config.double_support and not self.config.step_feet:
@@ -137,12 +136,17 @@ class Trainer:
         the edge stands or falls on float32's rounding of the sum)."""
         dances = [o.detach().cpu().numpy().astype(np.float64) for o in outs]
         if self.stabilizer is None:
-            return [torch.zeros_like(o) for o in outs], dances
+            return [torch.zeros_like(o) for o in outs], self._as_exported(dances)
         pairs = [(self.stabilizer.apply(a), getattr(self.stabilizer, "last_share", None)) for a in dances]
         done, shares = [d for d, _ in pairs], [x for _, x in pairs]  # x: the reaction limit's factor (T,)
         self._upper_share = None if any(x is None for x in shares) else \
             round(float(np.mean([x.mean() for x in shares])), 4)
-        return [torch.from_numpy(d - a).to(o.device, o.dtype) for d, a, o in zip(done, dances, outs)], done
+        return [torch.from_numpy(d - a).to(o.device, o.dtype) for d, a, o in zip(done, dances, outs)], \
+            self._as_exported(done)
+
+    def _as_exported(self, dances: list[np.ndarray]) -> list[np.ndarray]:
+        """``dances`` in ``make_safe``'s speed and acceleration bounds if ``judge_as_exported`` (as exported, no ramps)."""
+        return [limit_dynamics(self.robot, d) for d in dances] if self.config.judge_as_exported else dances
 
     # --- the loop ------------------------------------------------------------------------------
     @property
@@ -232,6 +236,9 @@ class Trainer:
         if self.stabilizer is not None:
             sim_outs = [o + shift for o, shift in zip(sim_outs, shifts)]
             stab_outs = [o + shift for o, shift in zip(stab_outs, shifts)]
+        if self.config.judge_as_exported:  # D's windows are of the dances MuJoCo plays; L_sim's are not
+            stab_outs = [o + torch.from_numpy(d - o.detach().cpu().numpy()).to(o.device, o.dtype)
+                         for o, d in zip(stab_outs, dances)]
         return sim_outs[:len(self.data.features)], stab_outs, dances
 
     def pretrain_epoch(self) -> dict[str, Any]:
