@@ -26,22 +26,29 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("CHOREO_SHARED", ROOT.parent / "shared"))
 TANG = SHARED / "reference" / "dance" / "tang2018"
-RAMP, LENGTH = 100, 400  # frames at 100 fps: the training's 1 s ramp and 4 s window
+
+
+def _window_shape() -> tuple[int, int]:
+    """The training's ramp and window lengths (frames at 100 fps: 1 s and 4 s by default)."""
+    from choreo.training.config import TrainConfig
+
+    return TrainConfig().ramp_frames, TrainConfig().window_frames
 
 
 def windows_of(robot, ckpt, dances, count: int, rng: np.random.Generator):
-    """(G's windows, scaled variants, blended variants) each (N, RAMP + LENGTH, J), and the valid frames (N,)."""
+    """(G's windows, scaled variants, blended variants) each (N, ramp + length, J), and the valid frames (N,)."""
     from choreo.body.support import leg_mask
     from choreo.model.generate import base_pose_of, dance_angles
     from choreo.training.windows import blend_toward, build_windows, perturb, sample_windows
 
+    ramp, length = _window_shape()
     g = ckpt.generator("dancehat")
     outs = [torch.from_numpy(dance_angles(g, d.features, ckpt.stages, robot)) for d in dances]
     humans = [torch.from_numpy(d.angles) for d in dances]
-    picked = sample_windows(rng, [d.frames for d in dances], count, RAMP, LENGTH, 0.25, 0.0, [None] * len(dances))
+    picked = sample_windows(rng, [d.frames for d in dances], count, ramp, length, 0.25, 0.0, [None] * len(dances))
     stand = torch.from_numpy(robot.stand_pose.astype(np.float64))
-    win, valid = build_windows(outs, picked, stand, RAMP, LENGTH)
-    human, _ = build_windows(humans, picked, stand, RAMP, LENGTH)
+    win, valid = build_windows(outs, picked, stand, ramp, length)
+    human, _ = build_windows(humans, picked, stand, ramp, length)
     legs = leg_mask(robot)
     scaled = perturb(rng, win.numpy(), base_pose_of(g), robot.lower, robot.upper, legs, leg_scale=(0.0, 1.5))
     blended = blend_toward(rng, win.numpy(), human.numpy(), legs)
@@ -93,7 +100,7 @@ def main() -> None:
     valid = batches[-1]
     labels = labels_of(robot, batches[:3], valid)
     D = ckpt.discriminator().eval()
-    mask = (np.arange(RAMP + LENGTH)[None, :] < valid[:, None]).astype(float)
+    mask = (np.arange(batches[0].shape[1])[None, :] < valid[:, None]).astype(float)
     result = {"robot": robot.name, "checkpoint": str(ckpt.path), "songs": args.songs, "windows": args.windows,
               "seed": args.seed, "kinds": {}}
     pooled = np.zeros((2, 1000), dtype=np.int64)
