@@ -17,6 +17,8 @@ from hypothesis import strategies as st
 
 from choreo.errors import SafetyError, TrajectoryError
 from choreo.motion.safety import (
+    SETTLE_S,
+    resafe_near,
     CHECK_MARGIN_RAD,
     DEFAULT_MARGIN_RAD,
     DEFAULT_VELOCITY_FRACTION,
@@ -253,3 +255,48 @@ def test_robot_built_from_config_and_safety_table() -> None:
     assert np.all(acc <= robot.velocity_limit / 0.2 * (1 + 1e-4) + 1e-3)
     assert out.metadata["safety"]["margin_rad"] == 0.05
     assert math.isclose(out.times[0], FIRST_KEY_TIME_S)
+
+
+@SETTINGS
+@given(kind=st.sampled_from(("noise", "smooth", "spikes", "steps")), seed=st.integers(0, 2**32 - 1),
+       scale=st.floats(0.1, 2.0), place=st.floats(0.0, 1.0), amount=st.floats(0.1, 1.0))
+def test_a_dance_changed_in_one_stretch_is_made_safe_again_there_only(robot: Robot, kind: str, seed: int,
+                                                                       scale: float, place: float,
+                                                                       amount: float) -> None:
+    """``resafe_near``: a repair's candidate (a safe dance pulled towards the stand pose in one stretch)
+    is made safe near the stretch; every other frame is the safe dance's, bit for bit."""
+    from choreo.dance.repair import attenuate, window_weights
+
+    base = make_safe(robot, generator_output(robot, kind, 1200, seed, scale))
+    start = float(base.times[0] + place * (base.duration_s - 2.0))
+    weights = amount * window_weights(base.times, start, start + 1.0, 0.5)
+    touched = np.flatnonzero(weights > 0)
+    candidate = attenuate(robot, base, weights, np.ones(robot.dof, dtype=bool))
+    out = resafe_near(robot, base, candidate, int(touched[0]), int(touched[-1]))
+    if out is None:  # it did not settle: choreo then makes the whole dance safe again
+        return
+    _assert_safe_invariants(robot, out)
+    assert check_safe(robot, out, from_stand=False) == []
+    settle = round(SETTLE_S * 100)
+    outside = np.ones(base.frames, dtype=bool)
+    outside[max(0, touched[0] - settle):touched[-1] + settle + 1] = False
+    assert np.array_equal(out.angles[outside], base.angles[outside])
+
+
+def test_a_change_made_safe_near_it_is_what_make_safe_makes_of_it(robot: Robot) -> None:
+    t = np.arange(2000) / 100.0
+    amp = 0.1 * (robot.upper - robot.lower) / 2
+    raw = np.clip(robot.stand_pose, robot.lower + 0.2, robot.upper - 0.2) + amp * np.sin(2 * np.pi * 0.3 * t)[:, None]
+    base = make_safe(robot, raw)
+    candidate = Trajectory(base.joint_names, base.times, base.angles.copy())
+    candidate.angles[900:1100] = robot.stand_pose + 0.5 * (base.angles[900:1100] - robot.stand_pose)
+    candidate.angles[850:900] = base.angles[850:900] + (candidate.angles[900] - base.angles[900]) * \
+        np.linspace(0, 1, 50)[:, None]  # eased in: its corners are faster than the acceleration bound
+    candidate.angles[1100:1150] = candidate.angles[1099] + (base.angles[1150] - candidate.angles[1099]) * \
+        np.linspace(0, 1, 51)[1:, None]
+    out = resafe_near(robot, base, candidate, 850, 1149)
+    full = make_safe(robot, candidate, ramps=False)
+    assert out is not None and np.allclose(out.times, full.times, rtol=0, atol=1e-9)
+    assert np.max(np.abs(out.angles - full.angles)) < 1e-6
+    assert 1e-5 < np.max(np.abs(out.angles - candidate.angles)) < 0.01  # the filter acted, as make_safe's does
+    assert resafe_near(robot, base, Trajectory(base.joint_names, base.times[:-1], base.angles[:-1]), 0, 5) is None

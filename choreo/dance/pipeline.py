@@ -31,7 +31,7 @@ from choreo.dance.repair import repair
 from choreo.errors import VerificationError
 from choreo.export import ExportPlan, ExportResult, check_output, format_for, plan_export, write_dance
 from choreo.export.base import sha256_file
-from choreo.motion.safety import make_safe
+from choreo.motion.safety import make_safe, resafe_near
 from choreo.motion.robustness import RANGES as PERTURBATION_RANGES
 from choreo.motion.robustness import robust_members
 from choreo.motion.servos import EnsembleResult, ServoEnsemble, servo_ensemble, servo_ranges
@@ -387,13 +387,14 @@ def _repair(robot: Robot, dense: Trajectory, fmt: str, judge: _Judge, stages: _S
     second_rounds = max(2, max_rounds // 3)
     with stages.stage("repair", (max_rounds + 1) + 1 + (second_rounds + 1)) as tick:
         player = _RepairJudge(robot, fmt, judge, tick)
-        fixed = repair(robot, dense, player.dense, make_safe=resafe, max_rounds=max_rounds)
+        near = partial(resafe_near, robot)  # a candidate is made safe again near its change only
+        fixed = repair(robot, dense, player.dense, make_safe=resafe, near=near, max_rounds=max_rounds)
         history = fixed.history
         final = player.keys(fixed.trajectory)
         plan = player.plan
         history.append({"round": "keys", "fall_time_s": final.fall_time_s})
         if final.fell and fixed.completed and max_rounds > 0:
-            again = repair(robot, fixed.trajectory, player.keys, make_safe=resafe, max_rounds=second_rounds)
+            again = repair(robot, fixed.trajectory, player.keys, make_safe=resafe, near=near, max_rounds=second_rounds)
             history += [{**h, "judge": "keys"} for h in again.history[1:]]
             final = again.result
             plan = plan_export(robot, again.trajectory, fmt)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -74,16 +75,31 @@ SPLICE_JUMP_RAD = 1e-6
 """...if ``make_safe`` moved the frame there by less than this (rad); else it is ``make_safe``'s as it is."""
 
 
+Near = Callable[[Trajectory, Trajectory, int, int], "Trajectory | None"]
+"""``near(base, changed, first, last)``: ``make_safe`` of ``changed``, which equals the safe ``base``
+outside frames ``first``..``last``, redone near the change only, or None where it cannot
+(:func:`choreo.motion.safety.resafe_near`)."""
+
+Remake = Callable[[Trajectory, np.ndarray, np.ndarray], Trajectory]
+"""``remake(base, weights, joints)``: the candidate :func:`changed` makes of ``base``."""
+
+
 def changed(robot: Robot, base: Trajectory, weights: np.ndarray, joints: np.ndarray,
-            make_safe: Callable[[Trajectory], Trajectory]) -> Trajectory:
+            make_safe: Callable[[Trajectory], Trajectory], near: Near | None = None) -> Trajectory:
     """``make_safe`` of ``base`` attenuated by ``weights`` (T,) on ``joints`` (J,) bool
     (:func:`attenuate`), with ``base``'s own frames before the change (:data:`SPLICE_S`). ``make_safe``'s
     filters run both ways, so a change late in a dance moves frames long before it by up to microradians;
     a simulation of a dance near the edge of a fall diverges from the last one's from there, and may fall
     before the change. With the frames before it as they were, a candidate plays as its base did until
-    its change begins."""
-    safe = make_safe(attenuate(robot, base, weights, joints))
+    its change begins. With ``near``, only the stretch around the change is made safe again where that
+    settles: every frame outside it stays ``base``'s."""
+    candidate = attenuate(robot, base, weights, joints)
     touched = np.flatnonzero(weights > 0)
+    if near is not None and touched.size:
+        quick = near(base, candidate, int(touched[0]), int(touched[-1]))
+        if quick is not None:
+            return quick
+    safe = make_safe(candidate)
     if touched.size == 0 or not np.array_equal(safe.times, base.times):
         return safe
     keep = int(np.searchsorted(base.times, base.times[touched[0]] - SPLICE_S))
@@ -124,6 +140,7 @@ def repair(
     trajectory: Trajectory,
     verify: Callable[[Trajectory], SimulationResult],
     make_safe: Callable[[Trajectory], Trajectory] = lambda t: t,
+    near: Near | None = None,
     max_rounds: int = 15,
     local_rounds: int = 8,
     lead_s: float = 1.5,
@@ -132,7 +149,8 @@ def repair(
     """Repair ``trajectory`` (dense, in ``robot.joint_names`` order) until ``verify`` says it completes.
 
     ``verify`` plays the dance as it will be exported (after key fitting and quantisation);
-    ``make_safe`` re-applies the safety limits after each change, and may change the dance's length
+    ``make_safe`` re-applies the safety limits after each change (``near``, if given, near the change
+    only, where it can: :func:`changed`), and may change the dance's length
     (its ramps lengthen it, resampling may shorten it): each attenuation is weighted on the times of
     the dance it changes. First up to ``local_rounds`` local fixes (legs towards the stand pose just
     before each fall, two strengths a spot; a dance on a servo ensemble falls at one spot after
@@ -152,15 +170,15 @@ def repair(
     attempt = _Attempts(verify, history)
     state = _Progress(trajectory, result, float(result.fall_time_s))
     local = min(local_rounds, max(max_rounds - GLOBAL_ROUNDS - STEP_ROUNDS, min(4, max_rounds)))
-    _repair_locally(robot, state, attempt, legs, make_safe, local, lead_s, fade_s)
+    remake: Remake = partial(changed, robot, make_safe=make_safe, near=near)
+    _repair_locally(state, attempt, legs, remake, local, lead_s, fade_s)
     if state.result.fell:
-        _repair_globally(robot, state, attempt, legs, make_safe, max_rounds, lead_s, fade_s)
+        _repair_globally(robot, state, attempt, legs, remake, max_rounds, lead_s, fade_s)
     return RepairResult(state.current, state.result, attempt.rounds, True, history)
 
 
-def _repair_locally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np.ndarray,
-                    make_safe: Callable[[Trajectory], Trajectory], max_rounds: int, lead_s: float,
-                    fade_s: float) -> None:
+def _repair_locally(state: _Progress, attempt: _Attempts, legs: np.ndarray, remake: Remake, max_rounds: int,
+                    lead_s: float, fade_s: float) -> None:
     """Pull the ``legs`` (J,) bool towards the stand pose in a window before each fall, stronger each
     time the robot falls again within the same 2 s, while ``attempt`` has made fewer than ``max_rounds``
     and no spot has fallen with its legs fully pulled (local fixes cannot help there)."""
@@ -175,15 +193,14 @@ def _repair_locally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np
         strength[key] = amount
         start = max(0.0, t_f - lead_s * (1.0 + amount))
         weights = amount * window_weights(state.current.times, start, t_f + 0.25, fade_s)
-        candidate = changed(robot, state.current, weights, legs, make_safe)
+        candidate = remake(state.current, weights, legs)
         state.result = attempt(candidate, {"stage": "local", "window_s": [round(start, 3), round(t_f + 0.25, 3)],
                                            "amount": amount})
         state.current = candidate
 
 
-def _step_tails(robot: Robot, state: _Progress, attempt: _Attempts, legs: np.ndarray,
-                make_safe: Callable[[Trajectory], Trajectory], max_rounds: int, lead_s: float,
-                fade_s: float) -> bool:
+def _step_tails(state: _Progress, attempt: _Attempts, legs: np.ndarray, remake: Remake, max_rounds: int,
+                lead_s: float, fade_s: float) -> bool:
     """Pull the ``legs`` (J,) bool by :data:`LEAST_AMOUNT` more from ``4 lead_s`` before the fall to
     the dance's end, keeping each candidate that stands or falls ``lead_s`` later than the one
     before, until one does not or ``attempt`` has made ``max_rounds``: a dance that falls spot after
@@ -193,8 +210,7 @@ def _step_tails(robot: Robot, state: _Progress, attempt: _Attempts, legs: np.nda
     while state.result.fell and attempt.rounds < max_rounds:
         t_f = float(state.result.fall_time_s)
         start = max(0.0, t_f - 4.0 * lead_s)
-        candidate = changed(robot, state.current, LEAST_AMOUNT * _tail_weights(state.current, start, fade_s), legs,
-                            make_safe)
+        candidate = remake(state.current, LEAST_AMOUNT * _tail_weights(state.current, start, fade_s), legs)
         result = attempt(candidate, {"stage": "global", "joints": "legs", "from_s": round(start, 3),
                                      "amount": LEAST_AMOUNT})
         if result.fell and float(result.fall_time_s) < t_f + lead_s:
@@ -208,9 +224,8 @@ def _tail_weights(trajectory: Trajectory, start_s: float, fade_s: float) -> np.n
     return window_weights(trajectory.times, start_s, float(trajectory.times[-1]) + fade_s, fade_s)
 
 
-def _repair_globally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np.ndarray,
-                     make_safe: Callable[[Trajectory], Trajectory], max_rounds: int, lead_s: float,
-                     fade_s: float) -> None:
+def _repair_globally(robot: Robot, state: _Progress, attempt: _Attempts, legs: np.ndarray, remake: Remake,
+                     max_rounds: int, lead_s: float, fade_s: float) -> None:
     """The smallest attenuation of the dance's tail that completes. First the legs from ``4 lead_s``
     before the spot the dance falls at now: the spots before it stand (the local fixes made them, or
     they always did) and stay as they are; the least attenuation first, stepped up from each later
@@ -223,13 +238,12 @@ def _repair_globally(robot: Robot, state: _Progress, attempt: _Attempts, legs: n
         least_tried = False
         if max_rounds - attempt.rounds >= 2:  # room for the full attenuation after it
             limit = max(attempt.rounds + 1, min(attempt.rounds + 1 + STEP_ROUNDS, max_rounds - GLOBAL_ROUNDS + 1))
-            least_tried = _step_tails(robot, state, attempt, legs, make_safe, limit, lead_s, fade_s)
+            least_tried = _step_tails(state, attempt, legs, remake, limit, lead_s, fade_s)
             if not state.result.fell:
                 return
             late = max(0.0, float(state.result.fall_time_s) - 4.0 * lead_s)
         weights = _tail_weights(state.current, late, fade_s)
-        found = _least_amount(robot, state.current, weights, legs, "legs", attempt, make_safe, max_rounds, late,
-                              least_tried)
+        found = _least_amount(state.current, weights, legs, "legs", attempt, remake, max_rounds, late, least_tried)
         if not found[1].fell:
             state.current, state.result = found
             return
@@ -238,8 +252,8 @@ def _repair_globally(robot: Robot, state: _Progress, attempt: _Attempts, legs: n
         if attempt.rounds >= max_rounds:
             return
         weights = _tail_weights(base, early, fade_s)  # on the dance attenuated now: make_safe changes lengths
-        state.current, state.result = found = _least_amount(robot, base, weights, joints, label, attempt,
-                                                            make_safe, max_rounds, early)
+        state.current, state.result = found = _least_amount(base, weights, joints, label, attempt, remake,
+                                                            max_rounds, early)
         if not found[1].fell:
             return
         if label == "legs":
@@ -250,9 +264,9 @@ LEAST_AMOUNT = 0.125
 """The weakest attenuation the global stage tries, first: the bisection's resolution (1/8)."""
 
 
-def _least_amount(robot: Robot, base: Trajectory, weights: np.ndarray, joints: np.ndarray, label: str,
-                  attempt: _Attempts, make_safe: Callable[[Trajectory], Trajectory],
-                  max_rounds: int, start_s: float, least_tried: bool = False) -> tuple[Trajectory, SimulationResult]:
+def _least_amount(base: Trajectory, weights: np.ndarray, joints: np.ndarray, label: str, attempt: _Attempts,
+                  remake: Remake, max_rounds: int, start_s: float,
+                  least_tried: bool = False) -> tuple[Trajectory, SimulationResult]:
     """The least fraction of ``weights`` (T,) on ``base`` (T frames) whose attenuation completes, and
     its verdict: first :data:`LEAST_AMOUNT` unless ``least_tried`` (when it stands, nothing else is
     tried: a verification that falls stops at the fall, one that stands plays every model to the end), then the full
@@ -260,7 +274,7 @@ def _least_amount(robot: Robot, base: Trajectory, weights: np.ndarray, joints: n
     attenuation (the last tried if the rounds ran out first) and its fall."""
 
     def trial(amount: float) -> tuple[Trajectory, SimulationResult]:
-        candidate = changed(robot, base, amount * weights, joints, make_safe)
+        candidate = remake(base, amount * weights, joints)
         return candidate, attempt(candidate, {"stage": "global", "joints": label, "from_s": round(start_s, 3),
                                               "amount": round(amount, 3)})
 

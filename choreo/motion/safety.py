@@ -22,13 +22,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy.ndimage import median_filter
 
 from choreo.errors import SafetyError, TrajectoryError
+from choreo.motion.tracking import retrack_between, track_both_ways
 from choreo.motion.trajectory import FPS, Trajectory
 from choreo.robot.model import Robot
 
@@ -182,7 +183,7 @@ def make_safe(
         report.update(ramped.metadata.get("ramps", {}))
         grid_times, grid = ramped.times, ramped.angles
 
-    limited = _limit_dynamics(grid, dt, limits)
+    limited = track_both_ways(grid, dt, limits)
     report["max_change_rad"] = float(np.max(np.abs(limited - grid))) if grid.size else 0.0
     keep = grid_times >= first_time_s - _TIME_EPS
     if not keep.any():  # a dance shorter than the first key time: one frame at first_time_s
@@ -460,59 +461,28 @@ def limit_dynamics(robot: Robot, angles: np.ndarray, fps: float = FPS) -> np.nda
     """``angles`` (T, J) rad (``robot.joint_names`` order, ``fps`` frames/s) tracked inside
     :func:`make_safe`'s default bounds: the joint limits less its margin, the velocity and the
     acceleration bounds. No ramps; the same shape."""
-    return _limit_dynamics(np.asarray(angles, dtype=np.float64), 1.0 / fps, SafetyLimits.for_robot(robot))
+    return track_both_ways(np.asarray(angles, dtype=np.float64), 1.0 / fps, SafetyLimits.for_robot(robot))
 
 
-def _limit_dynamics(ref: np.ndarray, dt: float, limits: SafetyLimits) -> np.ndarray:
-    """Track ``ref`` (T, J) forwards and backwards within the bounds and average the two runs."""
-    if ref.shape[0] < 2:
-        return ref.copy()
-    J = ref.shape[1]
-    both = replace(limits, lower=np.tile(limits.lower, 2), upper=np.tile(limits.upper, 2),
-                   velocity=np.tile(limits.velocity, 2), acceleration=np.tile(limits.acceleration, 2))
-    tracked = _track(np.concatenate([ref, ref[::-1]], axis=1), dt, both)  # the two runs side by side: one loop
-    forward, backward = tracked[:, :J], tracked[::-1, J:]
-    return np.clip(0.5 * (forward + backward), limits.lower, limits.upper)
+#: :func:`resafe_near` tracks this long (s) on either side of a change, for the filter to settle.
+SETTLE_S = 0.5
 
 
-def _track(ref: np.ndarray, dt: float, limits: SafetyLimits) -> np.ndarray:
-    """A causal tracker of ``ref`` (T, J) whose output obeys every bound exactly.
+def resafe_near(robot: Robot, base: Trajectory, changed: Trajectory, first: int, last: int) -> Trajectory | None:
+    """``make_safe`` (no ramps, the default bounds) of ``changed``, a dance on ``base``'s frames that
+    equals the safe ``base`` outside frames ``first``..``last`` (a repair's candidate): ``base`` with
+    only that stretch, :data:`SETTLE_S` on either side, clipped and tracked again
+    (:func:`choreo.motion.tracking.retrack_between`); the frames outside it stay ``base``'s bit for bit.
+    None where that does not settle or is not safe: then use :func:`make_safe`."""
+    if not np.array_equal(base.times, changed.times) or base.frames < 3:
+        return None
+    limits = SafetyLimits.for_robot(robot)
+    dt = float(np.median(np.diff(base.times)))
+    ref = np.clip(changed.reorder(robot.joint_names).angles, limits.lower, limits.upper)
+    angles = retrack_between(base.reorder(robot.joint_names).angles, ref, first, last, dt, limits,
+                             max(1, round(SETTLE_S / dt)))
+    if angles is None:
+        return None
+    out = Trajectory(robot.joint_names, base.times, angles, dict(base.metadata))
+    return None if check_safe(robot, out, margin_rad=min(CHECK_MARGIN_RAD, limits.margin_rad), from_stand=False) else out
 
-    State: position ``q`` and velocity ``v`` (start: ``ref[0]``, at rest). Each frame the wanted
-    velocity is the reference's own velocity plus a correction that closes the error ``e`` in one
-    frame when that is gentle (``|e| / dt``), else along a braking curve ``sqrt(2 a |e|)`` with half
-    the acceleration limit; it is clipped to the velocity limit and to the speed from which the
-    joint can still stop before a position bound. The velocity then moves towards it by at most
-    ``a_max * dt``. So ``|dq| <= v_max dt`` and ``|d^2 q| <= a_max dt^2`` hold by construction, and a
-    reference that already obeys the bounds is reproduced exactly.
-    """
-    T, J = ref.shape
-    vmax, amax = limits.velocity, limits.acceleration
-    lo, hi = limits.lower, limits.upper
-    soft = 0.5 * amax
-    ref_velocity = np.clip(np.diff(ref, axis=0) / dt, -vmax, vmax)
-    out = np.empty_like(ref)
-    q = ref[0].copy()
-    v = np.zeros(J)
-    out[0] = q
-    step = amax * dt
-    braking = 2.0 * soft  # the correction's braking curve sqrt(2 soft |e|)
-    bounds = np.concatenate([hi, -lo])  # stopping distances are bounds - [q, -q]
-    decel2 = np.tile(soft, 2)
-    sign = np.concatenate([np.ones(J), -np.ones(J)])
-    for k in range(T - 1):  # the fewest numpy calls per frame: this loop is the stage's cost
-        e = ref[k] - q
-        mag = np.abs(e)
-        wanted = ref_velocity[k] + np.copysign(np.minimum(mag / dt, np.sqrt(braking * mag)), e)
-        room = _stopping_speed(bounds - sign * np.concatenate([q, q]), dt, decel2)
-        wanted = np.minimum(np.maximum(wanted, np.maximum(-vmax, -room[J:])), np.minimum(vmax, room[:J]))
-        v = v + np.clip(wanted - v, -step, step)
-        q = q + v * dt
-        out[k + 1] = q
-    return out
-
-
-def _stopping_speed(distance: np.ndarray, dt: float, decel: np.ndarray) -> np.ndarray:
-    """Largest speed s >= 0 with ``s dt + s^2 / (2 decel) <= distance``: one more frame, then braking."""
-    d = np.maximum(distance, 0.0)
-    return decel * (np.sqrt(dt * dt + 2.0 * d / decel) - dt)
