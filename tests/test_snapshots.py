@@ -76,3 +76,13 @@ def test_a_batch_stopped_at_its_first_fall_still_finds_the_earliest_when_some_ro
         alone = sim.play_many([early_fall])[0]
     assert late.fell and late.fall_time_s > 4.2  # resumed at 4 s: it falls in the batch's first chunk
     assert early.fell and early.fall_time_s == alone.fall_time_s  # played from the floor to its own, earlier fall
+
+
+def test_a_rollout_resumed_past_the_time_it_is_played_until_stood_until_then(tiny_robot):
+    base, late_fall = _sway(tiny_robot, 6.0), _sway(tiny_robot, 6.0, snap_at_s=4.2)
+    with Simulator(tiny_robot, nthread=1) as sim:
+        kept = sim.play_many([base], keep=True)[0].snapshots
+        cut = sim.play_many([late_fall], resume=[[kept]], until_s=2.5)[0]
+        again = sim.play_many([base], resume=[[kept]])[0]
+    assert not cut.fell and cut.simulated_s >= 2.5  # its first 4 chunks are the base's, which stood
+    assert not again.fell and again.simulated_s == pytest.approx(6.0)  # the same dance: nothing left to play

@@ -382,7 +382,8 @@ class Simulator:
         if resume is not None:
             for i in active:
                 at[i] = self._resume(trajs[i], scenes[i], states, i, outcomes[i], resume[i], kept, chunk_ticks,
-                                     last_ticks[i])
+                                     total_ticks[i])
+            active = [i for i in active if at[i] < last_ticks[i]]  # resumed past ``until_s``: stood until then
         if stop_batch and any(self._fell_within(t, o) for t, o in zip(trajs, outcomes)):
             active = []
         while active:
