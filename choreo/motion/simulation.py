@@ -409,7 +409,7 @@ class Simulator:
                 at[i] = tick + ticks
                 clean = outcomes[i].fall_step is None and outcomes[i].unstable_step is None
                 if kept[i] is not None and len(kept[i].states) == len(kept[i].digests) + 1:
-                    kept[i].record(digests[row], states[i] if clean else None)
+                    kept[i].record(digests[row], states[i] if clean and ticks == chunk_ticks else None)
                 if at[i] < last_ticks[i] and outcomes[i].unstable_step is None \
                         and not (stop_at_fall and outcomes[i].fall_step is not None):
                     next_active.append(i)

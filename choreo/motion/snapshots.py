@@ -30,7 +30,7 @@ class Snapshots:
     """One rollout's states at its chunk starts (``states[k]``: before control tick ``k * chunk_ticks``;
     ``states[0]`` is the start on the floor) and the digests of the chunks played from them
     (``digests[k]`` of chunk ``k``), on ``scene``. ``states`` holds one more entry than the chunks
-    that stood: a chunk in which the robot fell gives no state after it."""
+    that stood: a chunk in which the robot fell, or one cut short, gives no state after it."""
 
     scene: mujoco.MjModel
     chunk_ticks: int
@@ -55,15 +55,11 @@ class Snapshots:
         return Snapshots(self.scene, self.chunk_ticks, self.states[:chunks + 1], self.digests[:chunks])
 
     def record(self, digest: bytes, state_after: np.ndarray | None) -> None:
-        """Add a chunk played from the last state: its ``digest`` and, if it stood, the state it ended in."""
+        """Add a chunk played from the last state: its ``digest`` and, if it stood and was played in full,
+        the state it ended in (a chunk cut short ends elsewhere than at the next chunk's start)."""
         self.digests.append(digest)
         if state_after is not None:
             self.states.append(np.array(state_after, dtype=np.float64))
-
-    @property
-    def resumable_ticks(self) -> int:
-        """The latest control tick a dance could resume at (the last state's)."""
-        return (len(self.states) - 1) * self.chunk_ticks
 
 
 def best_resume(candidates: list[Snapshots] | tuple[Snapshots, ...], scene: mujoco.MjModel, chunk_ticks: int,
