@@ -484,5 +484,6 @@ def resafe_near(robot: Robot, base: Trajectory, changed: Trajectory, first: int,
     if angles is None:
         return None
     out = Trajectory(robot.joint_names, base.times, angles, dict(base.metadata))
-    return None if check_safe(robot, out, margin_rad=min(CHECK_MARGIN_RAD, limits.margin_rad), from_stand=False) else out
+    problems = check_safe(robot, out, margin_rad=min(CHECK_MARGIN_RAD, limits.margin_rad), from_stand=False)
+    return None if problems else out
 

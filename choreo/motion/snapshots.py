@@ -14,6 +14,7 @@ States are (nstate,) float64 in MuJoCo's ``mjSTATE_FULLPHYSICS`` layout; control
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import mujoco
@@ -38,7 +39,7 @@ class Snapshots:
     digests: list[bytes] = field(default_factory=list)
 
     def matching_chunks(self, scene: mujoco.MjModel, chunk_ticks: int, initial: np.ndarray,
-                        digest_of: callable) -> int:
+                        digest_of: Callable[[int], bytes | None]) -> int:
         """How many chunks a dance starting in ``initial`` (nstate,) on ``scene`` shares with this
         rollout, as far as a state to resume from exists: ``digest_of(k)`` gives the dance's digest of
         chunk ``k`` (None where it has no full chunk ``k``). 0: start from the floor."""
@@ -62,8 +63,8 @@ class Snapshots:
             self.states.append(np.array(state_after, dtype=np.float64))
 
 
-def best_resume(candidates: list[Snapshots] | tuple[Snapshots, ...], scene: mujoco.MjModel, chunk_ticks: int,
-                initial: np.ndarray, digest_of: callable) -> tuple[Snapshots | None, int]:
+def best_resume(candidates: Sequence[Snapshots], scene: mujoco.MjModel, chunk_ticks: int,
+                initial: np.ndarray, digest_of: Callable[[int], bytes | None]) -> tuple[Snapshots | None, int]:
     """The snapshots among ``candidates`` that share the most chunks with a dance (as
     :meth:`Snapshots.matching_chunks`), and how many (0 and None: none)."""
     best, chunks = None, 0
