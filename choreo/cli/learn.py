@@ -152,7 +152,8 @@ def train_command(
     make = TrainConfig.paper if stages == "none" else TrainConfig
     music = tuple(str(p.resolve()) for p in stability_music or ())
     config = make(seed=seed, leg_target_smoothing=smooth_leg_targets, step_feet=step_feet, stability_music=music,
-                  stability_tail_s=stability_tail, judge_as_exported=judge_exported, **{k: v for k, v in options.items() if v is not None})
+                  stability_tail_s=stability_tail, judge_as_exported=judge_exported,
+                  **{k: v for k, v in options.items() if v is not None})
     trainer = Trainer(bot, dances, folder, config=config, resume=resume, epochs=epochs, threads=threads,
                       time_limit_s=None if time_limit is None else 60.0 * time_limit)
     start = trainer.progress
