@@ -86,3 +86,14 @@ def test_a_rollout_resumed_past_the_time_it_is_played_until_stood_until_then(tin
         again = sim.play_many([base], resume=[[kept]])[0]
     assert not cut.fell and cut.simulated_s >= 2.5  # its first 4 chunks are the base's, which stood
     assert not again.fell and again.simulated_s == pytest.approx(6.0)  # the same dance: nothing left to play
+
+
+def test_a_batch_stopped_at_its_first_fall_stops_once_the_rollouts_behind_it_pass_it(tiny_robot):
+    base, late_fall = _sway(tiny_robot, 6.0), _sway(tiny_robot, 6.0, snap_at_s=4.2)
+    standing = _sway(tiny_robot, 10.0)
+    standing = Trajectory(standing.joint_names, standing.times, standing.angles + 1e-3)  # played from the floor
+    with Simulator(tiny_robot, nthread=1) as sim:
+        kept = sim.play_many([base], keep=True)[0].snapshots
+        late, stood = sim.play_many([late_fall, standing], resume=[[kept], []], stop_batch_at_fall=True)
+    assert late.fell and not stood.fell
+    assert late.fall_time_s <= stood.simulated_s < late.fall_time_s + 1.0 + 1e-9  # cut a chunk past the fall

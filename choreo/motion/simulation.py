@@ -413,7 +413,7 @@ class Simulator:
                 if at[i] < last_ticks[i] and outcomes[i].unstable_step is None \
                         and not (stop_at_fall and outcomes[i].fall_step is not None):
                     next_active.append(i)
-            if stop_batch and self._first_fall_found(trajs, outcomes, active, next_active, at):
+            if stop_batch and self._first_fall_found(trajs, outcomes, next_active, at):
                 next_active = []
             active = next_active
             if progress is not None:
@@ -423,12 +423,12 @@ class Simulator:
             progress(max(total_ticks) * self.control_period, max(total_ticks) * self.control_period)
         return outcomes, kept
 
-    def _first_fall_found(self, trajs: list[Trajectory], outcomes: list[_Outcome], played: list[int],
-                          active: list[int], at: np.ndarray) -> bool:
-        """Whether a rollout of ``played`` fell (or diverged) within its dance, and every rollout
-        still ``active`` has been played past the earliest such fall: no earlier one can come (rollouts
-        resumed from snapshots may be ahead of the others)."""
-        falls = [outcomes[i].fall_step for i in played if self._fell_within(trajs[i], outcomes[i])]
+    def _first_fall_found(self, trajs: list[Trajectory], outcomes: list[_Outcome], active: list[int],
+                          at: np.ndarray) -> bool:
+        """Whether a rollout fell (or diverged) within its dance, and every rollout still ``active`` has
+        been played past the earliest such fall: no earlier one can come (rollouts resumed from
+        snapshots may be ahead of the others)."""
+        falls = [out.fall_step for traj, out in zip(trajs, outcomes) if self._fell_within(traj, out)]
         if not falls:
             return False
         return all(int(at[i]) * self.substeps >= min(falls) for i in active)
