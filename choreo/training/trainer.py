@@ -129,11 +129,10 @@ class Trainer:
             self.G.set_support(support_projector(self.robot, self.G.base_pose.cpu().numpy().astype(np.float64)))
 
     def _stabilize(self, outs: list[torch.Tensor]) -> tuple[list[torch.Tensor], list[np.ndarray]]:
-        """The correction (T_i, J) of each of G's dances by the stages outside G (the feet planted,
-        the balance filter; zeros without them), as constants: added to G's output, gradients pass
-        to G unchanged; and the corrected dances (T_i, J) float64 rad, bit for bit what
-        :func:`choreo.model.generate.dance_angles` makes of this G: MuJoCo judges these (a dance near
-        the edge stands or falls on float32's rounding of the sum)."""
+        """The correction (T_i, J) of each of G's dances by the stages outside G (zeros without them), as
+        constants: added to G's output, gradients pass to G unchanged; and the dances MuJoCo judges (T_i, J)
+        float64 rad, bit for bit what :func:`choreo.model.generate.dance_angles` makes of this G (a dance near
+        the edge stands or falls on float32's rounding), then with ``judge_as_exported`` in the export's bounds."""
         dances = [o.detach().cpu().numpy().astype(np.float64) for o in outs]
         if self.stabilizer is None:
             return [torch.zeros_like(o) for o in outs], self._as_exported(dances)
@@ -145,7 +144,8 @@ class Trainer:
             self._as_exported(done)
 
     def _as_exported(self, dances: list[np.ndarray]) -> list[np.ndarray]:
-        """``dances`` in ``make_safe``'s speed and acceleration bounds if ``judge_as_exported`` (as exported, no ramps)."""
+        """``dances`` inside ``make_safe``'s speed and acceleration bounds if ``judge_as_exported`` (as
+        exported, less the ramps), else as they are."""
         return [limit_dynamics(self.robot, d) for d in dances] if self.config.judge_as_exported else dances
 
     # --- the loop ------------------------------------------------------------------------------
