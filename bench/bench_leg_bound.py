@@ -3,7 +3,7 @@
 Usage: python bench/bench_leg_bound.py [--robots nao op2] [--songs C_2 C_4 C_7 R_3 R_4 R_7 R_8 R_9]
 
 For each training dance (``$CHOREO_SHARED/reference/dance/tang2018/DANCE_X``, retargeted to the robot:
-p^H, the targets of L_sim) the legs' angles (the ``left_leg`` and ``right_leg`` chains) are scaled
+p^H, the targets of L_sim) the legs' angles (:func:`choreo.body.support.leg_mask`) are scaled
 about their own mean pose by ``s`` and every other joint is left as the dancer's; printed: the MSE
 to p^H (rad^2, all joints, the paper's and Table II's measure), its mean over the dances, and the
 least share ``s`` of the leg motion a dance must keep for a mean MSE of at most 0.03 (issue 24's
@@ -39,14 +39,14 @@ def main() -> None:
     parser.add_argument("--robots", nargs="+", default=["nao", "op2"])
     parser.add_argument("--songs", nargs="+", default=["C_2", "C_4", "C_7", "R_3", "R_4", "R_7", "R_8", "R_9"])
     args = parser.parse_args()
+    from choreo.body.support import leg_mask
     from choreo.robot.registry import load_robot
     from choreo.training.data import load_many
 
     for name in args.robots:
         robot = load_robot(name)
         dances = load_many([TANG / f"DANCE_{song}" for song in args.songs], robot)
-        legs = np.array([j in set(robot.chains.get("left_leg", ())) | set(robot.chains.get("right_leg", ()))
-                         for j in robot.joint_names])
+        legs = leg_mask(robot)
         frozen = [leg_scaled_mse(d.angles, legs, 0.0) for d in dances]
         half = [leg_scaled_mse(d.angles, legs, 0.5) for d in dances]
         least = 1.0 - float(np.sqrt(TARGET_MSE / np.mean(frozen)))
