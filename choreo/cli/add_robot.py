@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from contextlib import nullcontext
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
@@ -13,14 +14,18 @@ from rich.table import Table
 from choreo.cli.app import console as status_console
 from choreo.cli.app import emit_json
 from choreo.errors import RobotImportError
-from choreo.importer.build import DEFAULT_CONTROL_PERIOD_S, ImportResult, import_robot
-from choreo.importer.meshes import parse_package_dirs
+from choreo.importer import DEFAULT_CONTROL_PERIOD_S
+
+if TYPE_CHECKING:
+    from choreo.importer.build import ImportResult
 
 #: This module's commands; choreo.cli.main joins them into the one app.
 commands = typer.Typer()
 
 
 def _package_dirs(items: list[str]) -> dict[str, Path]:
+    from choreo.importer.meshes import parse_package_dirs
+
     try:
         dirs = parse_package_dirs(items)
     except ValueError as exc:
@@ -69,6 +74,7 @@ def add_robot_command(
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Import a humanoid (URDF or MJCF): limits, chains, mapping, stand pose and a 10 s stand test."""
+    from choreo.importer.build import import_robot  # lazy: the importer is heavy, other commands need none of it
     from choreo.motion.simulation import hold_pose
 
     working = nullcontext() if json_out else status_console.status(

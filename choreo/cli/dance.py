@@ -90,13 +90,13 @@ def dance_command(
 
 def _check_page_options(page: Path | None, video: Path | None, force: bool) -> None:
     """``--report`` and ``--report-video``: their paths checked before the dance is made."""
-    from choreo.dance.page import check_page_inputs
-    from choreo.fileio import check_output_path
-
     if page is None:
         if video is not None:
             raise ChoreoError("--report-video needs --report PAGE.html (the page that shows it)")
         return
+    from choreo.dance.page import check_page_inputs  # lazy: the page's figures import matplotlib
+    from choreo.fileio import check_output_path
+
     check_page_inputs(page, force)
     if video is not None:
         if video.suffix.lower() != ".mp4":

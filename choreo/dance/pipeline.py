@@ -1,6 +1,7 @@
 """``choreo dance``: from a song to a verified, safe dance file for one robot.
 
-The path a song takes: features (:mod:`choreo.music.features`) -> generator G (:mod:`choreo.model.generator`)
+The path a song takes: features (:mod:`choreo.music.features`, analysed in a child process while torch and
+the model load, :mod:`choreo.music.prefetch`) -> generator G (:mod:`choreo.model.generator`)
 -> dense dance (:class:`~choreo.motion.trajectory.Trajectory`) -> safety (:func:`choreo.motion.safety.make_safe`,
 ramps from and back to the stand pose) -> the exact keys of the export format
 (:func:`choreo.export.plan_export`) -> MuJoCo verification of those keys -> repair if the robot fell
@@ -38,7 +39,7 @@ from choreo.motion.servos import EnsembleResult, ServoEnsemble, servo_ensemble, 
 from choreo.motion.simulation import SimulationResult, Simulator
 from choreo.motion.trajectory import FPS, Trajectory
 from choreo.music.audio import audio_hash
-from choreo.music.features import features_for_file
+from choreo.music.prefetch import FeaturePrefetch
 from choreo.robot.model import Robot
 from choreo.runtime import Stopwatch, seed_everything
 
@@ -243,10 +244,11 @@ def make_dance(
     output, song = Path(output), Path(song)
     fmt = format_for(output, format)
     check_output(output, fmt, force, audio=song)  # a Choregraphe project copies the song in
-    ckpt_path = _checkpoint_path(robot, checkpoint)
-    model = _load_model(robot, ckpt_path)  # a missing or mismatched model is said before the music is read
-    with stages.stage("features"):
-        features, song_sha = features_for_file(song), audio_hash(song)
+    with FeaturePrefetch(song) as music:  # the music is analysed while torch and the model load
+        ckpt_path = _checkpoint_path(robot, checkpoint)
+        model = _load_model(robot, ckpt_path)  # a missing or mismatched model is said before the music's errors
+        with stages.stage("features"):  # the wait for the analysis: what of it the model's loading did not hide
+            features, song_sha = music.result(), audio_hash(song)
     with stages.stage("generation"):
         raw = _generate(robot, model, features.values, seed)
     with stages.stage("safety"):

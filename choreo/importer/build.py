@@ -39,6 +39,7 @@ import tomli_w
 import choreo
 from choreo.errors import ChoreoError, OutputExistsError, RobotImportError
 from choreo.fileio import atomic_dir
+from choreo.importer import DEFAULT_CONTROL_PERIOD_S
 from choreo.importer.actuation import apply_motor_dynamics, joint_specs, servo_gains, with_own_gains
 from choreo.importer.chains import BodyPlan, find_body_plan
 from choreo.importer.kinematics import KinematicTree
@@ -66,7 +67,6 @@ from choreo.robot.registry import validate_robot_name
 from choreo.robot.scene import compile_scene
 
 MJCF_NAME = "robot.xml"
-DEFAULT_CONTROL_PERIOD_S = 0.01
 MAX_TIMESTEP_S = 0.002
 
 
