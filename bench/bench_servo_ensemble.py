@@ -1,7 +1,7 @@
 """Issue 27's table: every dance ``choreo dance`` exports, replayed on every servo ensemble member.
 
 Usage: python bench/bench_servo_ensemble.py [--robots nao op2] [--songs demo C_4 R_3 W_7 W_14 W_22]
-       [--json out.json]
+       [--checkpoint model.pt] [--json out.json]
 
 For each robot and song, the dance is made twice with the library call behind ``choreo dance``
 (:func:`choreo.dance.pipeline.make_dance`): ``verify="nominal"`` (the single check) and ``verify="ensemble"``
@@ -41,11 +41,11 @@ def song_path(name: str) -> Path:
     return ROOT / "examples" / "demo.ogg" if name == "demo" else TANG / f"DANCE_{name}" / "audio.mp3"
 
 
-def dance_of(robot, song: Path, out: Path, verify: str) -> tuple[dict, float]:
+def dance_of(robot, song: Path, out: Path, verify: str, checkpoint: Path | None) -> tuple[dict, float]:
     from choreo.dance.pipeline import make_dance
 
     start = time.perf_counter()
-    report = make_dance(song, robot, out, verify=verify, force=True)
+    report = make_dance(song, robot, out, verify=verify, force=True, checkpoint=checkpoint)
     return report.to_dict(), time.perf_counter() - start
 
 
@@ -71,15 +71,15 @@ def mean_speed(angles: np.ndarray) -> float:
     return float(mean_joint_speed(angles, 100.0).mean())
 
 
-def row(robot, name: str, suffix: str, folder: Path) -> dict:
+def row(robot, name: str, suffix: str, folder: Path, checkpoint: Path | None = None) -> dict:
     from choreo.export import read_dance
     from choreo.motion.robustness import robust_members
     from choreo.motion.servos import play_on_ensemble, servo_ensemble
     from choreo.training.metrics import motion_ratio
 
     nominal_path, ensemble_path = folder / f"{robot.name}_{name}_nominal.npz", folder / f"{robot.name}_{name}{suffix}"
-    nominal, _ = dance_of(robot, song_path(name), nominal_path, "nominal")
-    ensemble, wall = dance_of(robot, song_path(name), ensemble_path, "ensemble")
+    nominal, _ = dance_of(robot, song_path(name), nominal_path, "nominal", checkpoint)
+    ensemble, wall = dance_of(robot, song_path(name), ensemble_path, "ensemble", checkpoint)
     exported = read_dance(ensemble_path, robot)
     members = play_on_ensemble(robot, exported, (*servo_ensemble(robot), *robust_members(robot, PERTURBED_COPIES)))
     human = human_angles(robot, name)
@@ -117,8 +117,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", nargs="+", default=["nao", "op2"])
     parser.add_argument("--songs", nargs="+", default=["demo", "C_4", "R_3", "W_7", "W_14", "W_22"])
+    parser.add_argument("--checkpoint", type=Path, default=None,
+                        help="a model other than the robot's shipped one (with one robot only)")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
+    if args.checkpoint is not None and len(args.robots) != 1:
+        parser.error("--checkpoint needs exactly one robot")
     from choreo.logs import quiet_libraries
     from choreo.robot import load_robot
 
@@ -130,7 +134,7 @@ def main() -> None:
             for song in args.songs:
                 suffixes = [".json", ".npz"] if (name == "nao" and song == "demo") else [".npz"]
                 for suffix in suffixes:
-                    rows.append(row(robot, song, suffix, Path(tmp)))
+                    rows.append(row(robot, song, suffix, Path(tmp), args.checkpoint))
                     print(json.dumps(rows[-1]), flush=True)
             print(f"\n**{name}**\n\n{markdown(rows)}\n", flush=True)
             results += rows
