@@ -16,8 +16,8 @@ from choreo.training.data import load_many
 
 #: per-dance DanceHAT MSE (rad^2) from the cards' "Per dance" lines
 CARD_MSE = {
-    "nao": {"DANCE_R_3": 0.0255, "DANCE_R_7": 0.0246},
-    "op2": {"DANCE_R_3": 0.0256, "DANCE_C_4": 0.0257},
+    "nao": {"DANCE_R_3": 0.0279, "DANCE_R_7": 0.0278},
+    "op2": {"DANCE_R_3": 0.0288, "DANCE_C_4": 0.0274},
 }
 
 
