@@ -49,11 +49,14 @@ def test_support_features_pass_gradients_to_the_angles(nao):
     assert torch.autograd.gradcheck(features, (pose,), eps=1e-6, atol=1e-5)
 
 
-def test_old_discriminators_load_and_read_what_they_read_before(nao):
+def test_old_discriminators_load_and_read_what_they_read_before(nao, tmp_path):
     old = {"joints": nao.dof, "hidden": 64, "layers": 1, "embed": 64, "fps": 100.0, "stride": 2}
     config = DiscriminatorConfig.from_dict(old)
     assert not (config.support or config.accel or config.hazard) and config.inputs == 2 * nao.dof
-    D = load_model(default_checkpoint("nao"), nao).discriminator()  # saved before the new fields
+    made = Discriminator(config, nao.lower, nao.upper, nao.velocity_limit)
+    torch.save({"config": old, "state": made.state_dict()}, tmp_path / "d.pt")  # as saved before the new fields
+    saved = torch.load(tmp_path / "d.pt", weights_only=True)
+    D = Discriminator.from_state(saved["config"], saved["state"])
     assert D.support is None and D.embed[0].in_features == 2 * nao.dof
     angles = torch.as_tensor(np.tile(nao.stand_pose, (1, 50, 1)), dtype=torch.float32)
     unit = 2 * (angles - D.lower) / (D.upper - D.lower) - 1

@@ -244,15 +244,19 @@ def test_an_ensemble_resumed_from_an_earlier_play_gives_every_member_a_fresh_pla
 
 @pytest.mark.slow
 def test_a_dance_that_falls_on_hulks_servos_is_repaired_never_exported_as_verified(nao, tmp_path):
-    """The demo song on the shipped NAO model: checked on choreo's servos alone it is exported as
-    verified and falls on the HULKs-dynamics servo model; checked on the ensemble (the default) the
-    exported file stands on every member, as its metadata says."""
+    """The demo song looped to 45 s on the shipped NAO model: checked on choreo's servos alone it is
+    exported as verified and falls on the HULKs-dynamics servo model; checked on the ensemble (the
+    default) the exported file stands on every member, as its metadata says."""
     from pathlib import Path
+
+    import soundfile as sf
 
     from choreo.dance.pipeline import dance_ensemble, make_dance
     from choreo.export.for_robot import read_dance_for
 
-    demo = Path(__file__).resolve().parents[1] / "examples" / "demo.ogg"
+    samples, rate = sf.read(Path(__file__).resolve().parents[1] / "examples" / "demo.ogg", dtype="float32")
+    demo = tmp_path / "demo_45s.wav"
+    sf.write(demo, np.tile(samples, 2)[:45 * rate], rate)  # the 24 s song itself stands on every member
     nominal = make_dance(demo, nao, tmp_path / "nominal.json", verify="nominal")
     assert nominal.verified and nominal.extra["servo_check"] == {"servos": "nominal"}
     played = play_on_ensemble(nao, read_dance_for(nao, tmp_path / "nominal.json")[0], dance_ensemble(nao), nthread=2)

@@ -102,9 +102,14 @@ def test_a_newer_or_damaged_stage_entry_is_refused(nao, tmp_path):
 
 @pytest.mark.parametrize("name, stages", [("nao", StageConfig(plant_feet=True, balance_filter=True)),
                                           ("op2", StageConfig(step_feet=True))])
-def test_the_shipped_checkpoints_read_their_stages(name, stages):
-    """The shipped models are format 1 and stay so (not rewritten); their flags become their stages."""
+def test_the_shipped_checkpoints_read_their_stages(name, stages, tmp_path):
+    """The shipped models hold their stages; the same model in format 1 (the flags in G's config, as the
+    models before them were saved) reads the same stages from its flags."""
     path = builtin_checkpoints_dir() / name / MODEL_FILE
-    assert torch.load(path, weights_only=True)["version"] == 1
-    loaded = load_model(path)
+    data = torch.load(path, weights_only=True)
+    assert data["version"] == MODEL_VERSION and load_model(path).stages == stages
+    flags = data["generator"].pop("stages")
+    data["generator"]["config"] = {**data["generator"]["config"], **flags}
+    save_torch_atomic(tmp_path / "format1.pt", {**data, "version": 1})
+    loaded = load_model(tmp_path / "format1.pt")
     assert loaded.stages == stages and not set(FLAGS) & set(loaded.generator_config)

@@ -22,7 +22,6 @@ from choreo.body.stepping import (
     relative_feet,
 )
 from choreo.body.support import leg_mask
-from choreo.model.checkpoint import default_checkpoint, load_model
 from choreo.motion.simulation import Simulator
 from choreo.motion.trajectory import FPS, Trajectory
 from choreo.robot import load_robot
@@ -31,8 +30,8 @@ from choreo.training.data import load_many
 
 @pytest.fixture(scope="module")
 def base(op2) -> np.ndarray:
-    """The shipped OP2 model's base pose (soles flat, 75 % of the way to the dancers' posture)."""
-    return load_model(default_checkpoint("op2"), op2).generator("g_only").base_pose.double().numpy()
+    """OP2's stand pose (soles flat): the planner's tests do not depend on a trained model's base pose."""
+    return op2.stand_pose.astype(np.float64)
 
 
 @pytest.fixture(scope="module")
