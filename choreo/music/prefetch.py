@@ -42,7 +42,7 @@ def _analyse(path: Path, cache: bool, conn: Connection) -> None:
 
 def can_fork() -> bool:
     """Whether a background analysis may start here: Linux, and no thread besides the calling one."""
-    return sys.platform.startswith("linux") and threading.active_count() == 1 and hasattr(os, "fork")
+    return sys.platform.startswith("linux") and threading.active_count() == 1
 
 
 class FeaturePrefetch:
