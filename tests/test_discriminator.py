@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from choreo.model.checkpoint import default_checkpoint, load_model
 from choreo.model.discriminator import Discriminator, DiscriminatorConfig
 from choreo.model.support_features import POSITION_SCALE, ROTATION_SCALE, SupportFeatures
 from choreo.motion.simulation import Simulator

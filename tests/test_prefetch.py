@@ -15,7 +15,6 @@ from choreo.music.features import features_for_file
 from choreo.music.prefetch import FeaturePrefetch, can_fork
 
 
-
 @pytest.fixture
 def needs_fork():
     if not can_fork():  # checked when the test runs: an earlier test may have left a thread running
